@@ -1,0 +1,49 @@
+"""The calibrated camera: intrinsics, distortion and the pixel <-> ray maths."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .config import CameraConfig
+
+
+@dataclass
+class CameraModel:
+    matrix: np.ndarray  # 3x3
+    distortion: np.ndarray  # OpenCV coefficient vector
+    width: int
+    height: int
+    _undistort_maps: tuple | None = field(default=None, repr=False)
+
+    @classmethod
+    def from_config(cls, cfg: CameraConfig) -> "CameraModel":
+        return cls(
+            matrix=np.array(cfg.camera_matrix, dtype=np.float64),
+            distortion=np.array(cfg.distortion, dtype=np.float64),
+            width=cfg.image_size[0],
+            height=cfg.image_size[1],
+        )
+
+    @property
+    def fx(self) -> float:
+        return float(self.matrix[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.matrix[1, 1])
+
+    def undistort_points(self, pixels: np.ndarray) -> np.ndarray:
+        """Distorted pixel coordinates (N, 2) -> ideal pinhole pixel coordinates (N, 2)."""
+        pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+        return cv2.undistortPoints(pts, self.matrix, self.distortion, P=self.matrix).reshape(-1, 2)
+
+    def undistort_image(self, image: np.ndarray) -> np.ndarray:
+        # Precomputed maps: remap costs a third of cv2.undistort per frame.
+        if self._undistort_maps is None:
+            self._undistort_maps = cv2.initUndistortRectifyMap(
+                self.matrix, self.distortion, None, self.matrix, (self.width, self.height), cv2.CV_16SC2
+            )
+        return cv2.remap(image, *self._undistort_maps, cv2.INTER_LINEAR)

@@ -1,0 +1,1 @@
+"""Control: turns the target estimate into velocity and yaw setpoints."""

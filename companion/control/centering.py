@@ -1,0 +1,66 @@
+"""Setpoints for each kind of motion the phases need: go to a point, centre over the pad
+while descending inside a cone that narrows with height, and the final descent."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..config import DescentConfig, VehicleConfig
+from .pid import Pid
+
+GOTO_GAIN_PER_S = 0.8
+HORIZONTAL_SPEED_PER_M_HEIGHT = 0.4  # near the pad, slower lateral moves
+MIN_CENTRING_SPEED_M_S = 0.4
+
+
+@dataclass(frozen=True)
+class VelocitySetpoint:
+    north_m_s: float
+    east_m_s: float
+    down_m_s: float
+    yaw_deg: float
+
+    @property
+    def is_zero(self) -> bool:
+        return self.north_m_s == 0 and self.east_m_s == 0 and self.down_m_s == 0
+
+
+def goto_velocity(position: np.ndarray, target: np.ndarray, max_speed: float, max_vertical: float) -> np.ndarray:
+    """Proportional approach to a NED point, speed-limited horizontally and vertically."""
+    v = GOTO_GAIN_PER_S * (np.asarray(target, float) - np.asarray(position, float))
+    h = np.linalg.norm(v[:2])
+    if h > max_speed:
+        v[:2] *= max_speed / h
+    v[2] = float(np.clip(v[2], -max_vertical, max_vertical))
+    return v
+
+
+class CenteringController:
+    def __init__(self, cfg: DescentConfig, vehicle: VehicleConfig):
+        self.cfg = cfg
+        self.vehicle = vehicle
+        p = cfg.pid
+        self.pid = Pid(p.kp, p.ki, p.kd, p.integral_limit, cfg.max_horizontal_speed_m_s)
+
+    def reset(self) -> None:
+        self.pid.reset()
+
+    def cone_radius(self, height_m: float) -> float:
+        return self.cfg.cone_radius_at_pad_m + self.cfg.cone_slope * max(height_m, 0.0)
+
+    def descent_speed(self, height_m: float) -> float:
+        c = self.cfg
+        return float(np.clip(c.speed_gain_per_s * height_m, c.min_speed_m_s, min(c.max_speed_m_s, self.vehicle.max_descent_speed_m_s)))
+
+    def horizontal(self, t: float, error_ne: np.ndarray, height_m: float) -> np.ndarray:
+        self.pid.output_limit = min(
+            self.cfg.max_horizontal_speed_m_s,
+            self.vehicle.max_horizontal_speed_m_s,
+            max(MIN_CENTRING_SPEED_M_S, HORIZONTAL_SPEED_PER_M_HEIGHT * height_m),
+        )
+        return self.pid.step(t, error_ne)
+
+    def inside_cone(self, error_ne: np.ndarray, height_m: float) -> bool:
+        return float(np.linalg.norm(error_ne)) <= self.cone_radius(height_m)

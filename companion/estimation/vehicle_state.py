@@ -1,0 +1,99 @@
+"""The vehicle's own state from telemetry, kept as a short history.
+
+Vision measurements are applied with the vehicle's pose at the frame's capture time, not at
+the time they are processed, so camera and processing latency do not become control error.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+HISTORY_S = 2.0
+
+
+@dataclass(frozen=True)
+class Pose:
+    t: float
+    position_ned: np.ndarray
+    roll: float
+    pitch: float
+    yaw: float
+
+
+class TimeSeries:
+    """Timestamped vectors with linear interpolation; old samples fall off."""
+
+    def __init__(self, horizon_s: float = HISTORY_S):
+        self.horizon = horizon_s
+        self._t: deque[float] = deque()
+        self._v: deque[np.ndarray] = deque()
+        # Telemetry appends on the event loop; detection reads from a worker thread.
+        self._lock = threading.Lock()
+
+    def add(self, t: float, value) -> None:
+        with self._lock:
+            if self._t and t < self._t[-1]:
+                return  # out of order: keep the series monotonic
+            self._t.append(t)
+            self._v.append(np.asarray(value, dtype=float))
+            while self._t and self._t[0] < t - self.horizon:
+                self._t.popleft()
+                self._v.popleft()
+
+    def __len__(self) -> int:
+        return len(self._t)
+
+    @property
+    def latest(self) -> tuple[float, np.ndarray] | None:
+        with self._lock:
+            return (self._t[-1], self._v[-1]) if self._t else None
+
+    def at(self, t: float) -> np.ndarray | None:
+        with self._lock:
+            if not self._t:
+                return None
+            ts = self._t
+            if t >= ts[-1]:
+                return self._v[-1]
+            if t <= ts[0]:
+                return self._v[0]
+            i = int(np.searchsorted(np.fromiter(ts, float, len(ts)), t))
+            t0, t1 = ts[i - 1], ts[i]
+            v0, v1 = self._v[i - 1], self._v[i]
+        a = (t - t0) / (t1 - t0) if t1 > t0 else 1.0
+        return (1 - a) * v0 + a * v1
+
+
+class StateHistory:
+    def __init__(self, horizon_s: float = HISTORY_S):
+        self.position = TimeSeries(horizon_s)
+        self.attitude = TimeSeries(horizon_s)  # roll, pitch, unwrapped yaw
+        self._last_yaw: float | None = None
+
+    def add_position(self, t: float, ned) -> None:
+        self.position.add(t, ned)
+
+    def add_attitude(self, t: float, roll: float, pitch: float, yaw: float) -> None:
+        if self._last_yaw is not None:
+            # unwrap so interpolation across +-pi is right
+            yaw = self._last_yaw + math.remainder(yaw - self._last_yaw, 2 * math.pi)
+        self._last_yaw = yaw
+        self.attitude.add(t, (roll, pitch, yaw))
+
+    def ready(self) -> bool:
+        return len(self.position) > 0 and len(self.attitude) > 0
+
+    def pose_at(self, t: float) -> Pose | None:
+        p, a = self.position.at(t), self.attitude.at(t)
+        if p is None or a is None:
+            return None
+        return Pose(t, p, float(a[0]), float(a[1]), math.remainder(float(a[2]), 2 * math.pi))
+
+    def latest_pose(self) -> Pose | None:
+        lp = self.position.latest
+        return None if lp is None else self.pose_at(lp[0])

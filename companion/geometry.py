@@ -1,0 +1,62 @@
+"""Frames and rotations used across the pipeline.
+
+Conventions (as PX4): local frame NED, body frame FRD, angles in radians unless a name
+ends in _deg. The camera frame is OpenCV's: x right, y down, z along the optical axis.
+A downward camera with default mount has image top toward the vehicle nose.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pymap3d
+
+# Camera axes expressed in body FRD for a downward camera, image top = nose:
+# camera x (image right) = body right, camera y (image down) = body back, camera z = body down.
+R_BODY_FROM_CAMERA_DOWN = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rot_ned_from_body(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """ZYX Euler (yaw, pitch, roll) rotation taking body FRD vectors into NED."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def camera_rotation_in_body(mount_yaw_deg: float) -> np.ndarray:
+    """Rotation taking camera-frame vectors into body FRD for a (yawed) downward camera."""
+    return rot_z(math.radians(mount_yaw_deg)) @ R_BODY_FROM_CAMERA_DOWN
+
+
+def wrap_pi(angle: float) -> float:
+    """Angle wrapped into [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def yaw_of(rotation_ned: np.ndarray) -> float:
+    """Heading of a frame's x axis in NED (rotation taking that frame into NED)."""
+    return math.atan2(rotation_ned[1, 0], rotation_ned[0, 0])
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, ref) -> np.ndarray:
+    """Point in the local NED frame whose origin is ref = (lat_deg, lon_deg, alt_m)."""
+    n, e, d = pymap3d.geodetic2ned(lat_deg, lon_deg, alt_m, *ref)
+    return np.array([n, e, d], dtype=float)
+
+
+def ned_to_geodetic(ned, ref) -> tuple[float, float, float]:
+    lat, lon, alt = pymap3d.ned2geodetic(float(ned[0]), float(ned[1]), float(ned[2]), *ref)
+    return float(lat), float(lon), float(alt)

@@ -1,0 +1,499 @@
+"""The landing state machine (after PX4's precland: one enum, one run_state_* and one guarded
+switch_to_state_* per state).
+
+    GPS_RETURN -> ACQUIRE -> ALIGN_YAW -> CENTER_DESCEND -> TOUCHDOWN -> LANDED
+                    ^  (search)              |   ^
+                    |                        v   |
+                    +------ RETRY_CLIMB <- (lost) SAFETY_HOLD
+    any phase: timeout / retries spent / internal error -> FALLBACK (land, hold or RTL)
+    any phase: pilot or autopilot changes mode          -> PILOT_OVERRIDE (stop commanding)
+
+Each tick the machine reads the target estimate and telemetry and sends one velocity setpoint;
+it never reads the camera or MAVSDK directly.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..config import LoadedMission
+from ..control.centering import CenteringController, VelocitySetpoint, goto_velocity
+from ..errors import LinkError
+from ..geometry import geodetic_to_ned, wrap_pi
+from ..pipeline import PerceptionPipeline
+from ..safety.checker import AlwaysClear, SafetyChecker
+
+log = logging.getLogger("companion.landing")
+
+# Named constants, with units.
+POSITION_REACHED_VERTICAL_M = 1.0
+ALIGN_SETTLE_S = 0.5
+LINK_LOST_TIMEOUT_S = 3.0
+TELEMETRY_STALE_S = 1.0
+SEARCH_REACHED_M = 1.0
+RETRY_REACHED_M = 0.5
+MAX_HEIGHT_FOR_DETECTION_M = 60.0
+
+
+class Phase(enum.Enum):
+    IDLE = "idle"
+    GPS_RETURN = "gps_return"
+    ACQUIRE = "acquire"
+    ALIGN_YAW = "align_yaw"
+    CENTER_DESCEND = "center_descend"
+    SAFETY_HOLD = "safety_hold"
+    RETRY_CLIMB = "retry_climb"
+    TOUCHDOWN = "touchdown"
+    LANDED = "landed"
+    FALLBACK = "fallback"
+    PILOT_OVERRIDE = "pilot_override"
+    ABORTED = "aborted"  # could not take control at all; the vehicle was never commanded
+
+
+TERMINAL = {Phase.LANDED, Phase.FALLBACK, Phase.PILOT_OVERRIDE, Phase.ABORTED}
+FALLBACK_MODES = {"land": "LAND", "hold": "HOLD", "rtl": "RETURN_TO_LAUNCH"}
+
+
+@dataclass
+class Transition:
+    t: float
+    phase: Phase
+    reason: str
+
+
+@dataclass
+class LandingResult:
+    outcome: Phase
+    reason: str
+    transitions: list[Transition]
+    retries: int
+    holds: int
+    started_t: float
+    ended_t: float
+
+    @property
+    def landed(self) -> bool:
+        return self.outcome is Phase.LANDED
+
+    def time_per_phase(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for a, b in zip(self.transitions, self.transitions[1:] + [Transition(self.ended_t, self.outcome, "")]):
+            out[a.phase.value] = out.get(a.phase.value, 0.0) + (b.t - a.t)
+        return out
+
+
+def square_spiral(centre: np.ndarray, spacing: float, max_radius: float) -> list[np.ndarray]:
+    """Waypoints of a square spiral (N, E) around centre, legs growing by `spacing`."""
+    pts = [np.array(centre, float)]
+    p = np.array(centre, float)
+    directions = [np.array([0.0, 1.0]), np.array([1.0, 0.0]), np.array([0.0, -1.0]), np.array([-1.0, 0.0])]
+    leg, i = 1, 0
+    while True:
+        for _ in range(2):
+            p = p + directions[i % 4] * leg * spacing
+            if np.max(np.abs(p - centre)) > max_radius:
+                return pts
+            pts.append(p.copy())
+            i += 1
+        leg += 1
+
+
+@dataclass
+class _Context:
+    """Per-phase scratch state, reset on every transition."""
+
+    entered_t: float = 0.0
+    measurements_at_entry: int = 0
+    waypoints: list = field(default_factory=list)
+    waypoint_index: int = 0
+    settled_since: float | None = None
+    clear_since: float | None = None
+    hold_position: np.ndarray | None = None
+    target: np.ndarray | None = None
+
+
+class LandingStateMachine:
+    def __init__(self, loaded: LoadedMission, link, pipeline: PerceptionPipeline,
+                 safety: SafetyChecker | None = None, on_transition=None):
+        self.loaded = loaded
+        self.m = loaded.mission
+        self.vehicle = loaded.vehicle
+        self.link = link
+        self.pipeline = pipeline
+        self.safety = safety or AlwaysClear()
+        self.on_transition = on_transition
+        self.centering = CenteringController(self.m.descent, self.vehicle)
+        self.phase = Phase.IDLE
+        self.ctx = _Context()
+        self.transitions: list[Transition] = []
+        self.retries = 0
+        self.holds = 0
+        self.reason = ""
+        self._status_tasks: set[asyncio.Task] = set()
+        self.pad_expected_ned: np.ndarray | None = None
+        self.ground_down_m: float | None = None  # local-frame down coordinate of the ground at home
+        self.started_t = time.monotonic()
+        self.RUNNERS = {
+            Phase.GPS_RETURN: self.run_state_gps_return,
+            Phase.ACQUIRE: self.run_state_acquire,
+            Phase.ALIGN_YAW: self.run_state_align_yaw,
+            Phase.CENTER_DESCEND: self.run_state_center_descend,
+            Phase.SAFETY_HOLD: self.run_state_safety_hold,
+            Phase.RETRY_CLIMB: self.run_state_retry_climb,
+            Phase.TOUCHDOWN: self.run_state_touchdown,
+        }
+
+    # ------------------------------------------------------------------ helpers
+
+    @staticmethod
+    def now() -> float:
+        return time.monotonic()
+
+    def position(self) -> np.ndarray:
+        return np.array(self.link.telemetry.position_ned, dtype=float)
+
+    def elapsed(self) -> float:
+        return self.now() - self.ctx.entered_t
+
+    def fresh_estimate(self, max_age_s: float):
+        est = self.pipeline.estimate
+        if est is None or est.age(self.now()) > max_age_s:
+            return None
+        return est
+
+    def height_above_pad(self) -> float:
+        est = self.pipeline.estimate
+        pos = self.position()
+        if est is not None:
+            return float(est.position_ned[2] - pos[2])
+        return float(self.ground_down_m - pos[2])
+
+    def pad_heading_deg(self) -> float:
+        est = self.pipeline.estimate
+        return math.degrees(est.heading) if est is not None else self.m.pad.heading_deg
+
+    async def send(self, vel: np.ndarray, yaw_deg: float) -> None:
+        v = self.vehicle
+        h = np.asarray(vel[:2], float)
+        n = float(np.linalg.norm(h))
+        if n > v.max_horizontal_speed_m_s:
+            h = h * v.max_horizontal_speed_m_s / n
+        vd = float(np.clip(vel[2], -v.max_climb_speed_m_s, v.max_descent_speed_m_s))
+        await self.link.send(VelocitySetpoint(float(h[0]), float(h[1]), vd, float(yaw_deg)))
+
+    def announce(self, text: str, severity: str = "info") -> None:
+        log.log(logging.WARNING if severity in ("warning", "error", "critical") else logging.INFO, "%s", text)
+        task = asyncio.ensure_future(self.link.status_text(text, severity))
+        self._status_tasks.add(task)
+        task.add_done_callback(self._status_tasks.discard)
+
+    def _enter(self, phase: Phase, reason: str, severity: str = "info") -> None:
+        self.phase = phase
+        self.ctx = _Context(entered_t=self.now(), measurements_at_entry=self.pipeline.detections)
+        self.transitions.append(Transition(self.ctx.entered_t, phase, reason))
+        self.announce(f"PL {phase.value}: {reason}", severity)
+        if self.on_transition is not None:
+            self.on_transition(phase, reason)
+
+    def _timed_out(self, limit_s: float) -> bool:
+        return self.elapsed() > limit_s
+
+    async def _phase_timeout(self, limit_s: float) -> bool:
+        if not self._timed_out(limit_s):
+            return False
+        await self.switch_to_retry_climb(f"{self.phase.value} timed out after {limit_s:.0f} s")
+        return True
+
+    # ------------------------------------------------------------------ switch_to_state_*
+
+    async def switch_to_gps_return(self) -> bool:
+        t = self.link.telemetry
+        if not t.armed or t.landed_state == "ON_GROUND":
+            self._enter(Phase.ABORTED, "vehicle is not flying: nothing to land", "error")
+            return False
+        pos = self.position()
+        if not np.all(np.isfinite(pos)) or not math.isfinite(t.latitude_deg):
+            self._enter(Phase.ABORTED, "no position estimate", "error")
+            return False
+        pad = self.m.pad
+        rel = geodetic_to_ned(pad.latitude_deg, pad.longitude_deg, t.absolute_altitude_m,
+                              (t.latitude_deg, t.longitude_deg, t.absolute_altitude_m))
+        self.ground_down_m = float(pos[2] + t.relative_altitude_m)
+        self.pad_expected_ned = np.array([pos[0] + rel[0], pos[1] + rel[1], self.ground_down_m])
+        try:
+            await self.link.start_offboard(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(t.yaw)))
+        except LinkError as exc:
+            self._enter(Phase.ABORTED, str(exc), "error")
+            return False
+        self._enter(Phase.GPS_RETURN, f"to pad at {self.m.approach.altitude_m:.0f} m")
+        self.ctx.target = np.array([*self.pad_expected_ned[:2], self.ground_down_m - self.m.approach.altitude_m])
+        return True
+
+    async def switch_to_acquire(self, reason: str) -> bool:
+        self._enter(Phase.ACQUIRE, reason)
+        est = self.pipeline.estimate
+        centre = est.position_ned[:2] if est is not None else self.pad_expected_ned[:2]
+        s = self.m.acquisition.search
+        self.ctx.waypoints = square_spiral(centre, s.leg_spacing_m, s.max_radius_m)
+        self.ctx.hold_position = self.position()
+        return True
+
+    async def switch_to_align_yaw(self, reason: str) -> bool:
+        if self.fresh_estimate(self.m.descent.target_lost_timeout_s) is None:
+            return False
+        self.centering.reset()
+        self._enter(Phase.ALIGN_YAW, reason)
+        self.ctx.hold_position = self.position()
+        return True
+
+    async def switch_to_center_descend(self, reason: str) -> bool:
+        if self.fresh_estimate(self.m.descent.target_lost_timeout_s) is None:
+            return False
+        self._enter(Phase.CENTER_DESCEND, reason)
+        return True
+
+    async def switch_to_safety_hold(self, reason: str) -> bool:
+        self.holds += 1
+        self._enter(Phase.SAFETY_HOLD, reason, "warning")
+        self.ctx.hold_position = self.position()
+        return True
+
+    async def switch_to_retry_climb(self, reason: str) -> bool:
+        if self.retries >= self.m.retry.max_retries:
+            await self.switch_to_fallback(f"{reason}; {self.retries} retries used")
+            return False
+        self.retries += 1
+        self._enter(Phase.RETRY_CLIMB, f"{reason} (retry {self.retries}/{self.m.retry.max_retries})", "warning")
+        est = self.pipeline.estimate
+        pos = self.position()
+        ground = est.position_ned[2] if est is not None else self.ground_down_m
+        centre = est.position_ned[:2] if est is not None else pos[:2]
+        self.ctx.target = np.array([centre[0], centre[1], min(pos[2], ground - self.m.retry.climb_to_height_m)])
+        return True
+
+    async def switch_to_touchdown(self, reason: str) -> bool:
+        self._enter(Phase.TOUCHDOWN, reason)
+        return True
+
+    async def switch_to_landed(self, reason: str) -> bool:
+        self._enter(Phase.LANDED, reason)
+        await self.link.send(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(self.link.telemetry.yaw)))
+        if self.link.telemetry.armed:
+            try:
+                await self.link.disarm()
+            except Exception as exc:  # the autopilot's own auto-disarm still applies
+                log.warning("disarm refused (%s): handing over in LAND", exc)
+                await self.link.hand_over("LAND")
+                return True
+        await self.link.release()
+        return True
+
+    async def switch_to_fallback(self, reason: str) -> bool:
+        mode = FALLBACK_MODES[self.m.fallback]
+        self._enter(Phase.FALLBACK, f"{reason}: {self.m.fallback}", "warning")
+        self.reason = reason
+        try:
+            await self.link.hand_over(mode)
+        except Exception as exc:
+            log.error("fallback %s refused (%s); trying LAND", mode, exc)
+            try:
+                await self.link.hand_over("LAND")
+            except Exception:
+                # The link has stopped streaming: the autopilot's offboard-loss failsafe takes over.
+                log.error("LAND refused too: the autopilot's offboard-loss failsafe will act")
+        return True
+
+    async def switch_to_pilot_override(self) -> bool:
+        loss = self.link.control_loss
+        self._enter(Phase.PILOT_OVERRIDE, f"mode changed to {loss.mode}; companion stopped", "warning")
+        self.reason = loss.why
+        return True
+
+    # ------------------------------------------------------------------ run_state_*
+
+    async def run_state_gps_return(self) -> None:
+        a = self.m.approach
+        pos = self.position()
+        target = self.ctx.target
+        horiz = float(np.linalg.norm(target[:2] - pos[:2]))
+        if horiz < a.acceptance_radius_m and abs(target[2] - pos[2]) < POSITION_REACHED_VERTICAL_M:
+            await self.switch_to_acquire("arrived over the pad's position")
+            return
+        if self._timed_out(a.timeout_s):
+            await self.switch_to_fallback(f"pad position not reached in {a.timeout_s:.0f} s")
+            return
+        vel = goto_velocity(pos, target, a.speed_m_s, self.vehicle.max_climb_speed_m_s)
+        await self.send(vel, self.m.pad.heading_deg)
+
+    def _confirmed(self) -> bool:
+        est = self.fresh_estimate(self.m.descent.target_lost_timeout_s)
+        new = self.pipeline.detections - self.ctx.measurements_at_entry
+        return est is not None and new >= self.m.acquisition.confirm_detections
+
+    async def run_state_acquire(self) -> None:
+        acq = self.m.acquisition
+        pos = self.position()
+        if self._confirmed():
+            est = self.pipeline.estimate
+            error = est.position_ned[:2] - pos[:2]
+            if np.linalg.norm(error) < acq.centre_radius_m:
+                await self.switch_to_align_yaw(f"pad seen ({self.pipeline.detections} detections), centred")
+                return
+            # Seen: fly over it at the current height.
+            vel = goto_velocity(pos, np.array([*est.position_ned[:2], self.ctx.hold_position[2]]),
+                                acq.search.speed_m_s, self.vehicle.max_climb_speed_m_s)
+            await self.send(vel, self.pad_heading_deg())
+            return
+        if self._timed_out(acq.timeout_s):
+            await self.switch_to_fallback(f"pad not found in {acq.timeout_s:.0f} s")
+            return
+        # Not seen: square spiral around the expected position.
+        wps = self.ctx.waypoints
+        i = min(self.ctx.waypoint_index, len(wps) - 1)
+        target = np.array([wps[i][0], wps[i][1], self.ctx.hold_position[2]])
+        if np.linalg.norm(target[:2] - pos[:2]) < SEARCH_REACHED_M and self.ctx.waypoint_index < len(wps):
+            self.ctx.waypoint_index += 1
+            if self.ctx.waypoint_index == 2:
+                self.announce("PL acquire: pad not in view, searching", "notice")
+        vel = goto_velocity(pos, target, acq.search.speed_m_s, self.vehicle.max_climb_speed_m_s)
+        await self.send(vel, self.m.pad.heading_deg)
+
+    async def run_state_align_yaw(self) -> None:
+        est = self.fresh_estimate(self.m.descent.target_lost_timeout_s)
+        if est is None:
+            await self.switch_to_retry_climb("pad lost during yaw alignment")
+            return
+        if await self._phase_timeout(self.m.alignment.timeout_s):
+            return
+        pos = self.position()
+        error = est.position_ned[:2] - pos[:2]
+        vel_h = self.centering.horizontal(self.now(), error, self.height_above_pad())
+        vz = goto_velocity(pos, self.ctx.hold_position, 1.0, self.vehicle.max_climb_speed_m_s)[2]
+        heading = math.degrees(est.heading)
+        yaw_err = abs(math.degrees(wrap_pi(math.radians(heading) - self.link.telemetry.yaw)))
+        if yaw_err < self.m.alignment.tolerance_deg:
+            self.ctx.settled_since = self.ctx.settled_since or self.now()
+            if self.now() - self.ctx.settled_since > ALIGN_SETTLE_S:
+                await self.switch_to_center_descend(f"aligned with pad heading {heading % 360:.0f} deg")
+                return
+        else:
+            self.ctx.settled_since = None
+        await self.send(np.array([vel_h[0], vel_h[1], vz]), heading)
+
+    async def run_state_center_descend(self) -> None:
+        d = self.m.descent
+        est = self.fresh_estimate(d.target_lost_timeout_s)
+        if est is None:
+            await self.switch_to_retry_climb(f"pad lost for > {d.target_lost_timeout_s} s at {self.height_above_pad():.1f} m")
+            return
+        height = self.height_above_pad()
+        verdict = self.safety.assess(self.now(), height)
+        if not verdict.clear:
+            await self.switch_to_safety_hold(f"pad not clear: {verdict.reason}")
+            return
+        if await self._phase_timeout(d.timeout_s):
+            return
+        pos = self.position()
+        error = est.position_ned[:2] - pos[:2]
+        vel_h = self.centering.horizontal(self.now(), error, height)
+        centred = self.centering.inside_cone(error, height)
+        certain = est.horizontal_sigma_m < self.centering.cone_radius(height)
+        recent = est.age(self.now()) < d.max_estimate_age_s
+        if height < self.m.touchdown.commit_height_m and centred:
+            await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off")
+            return
+        vz = self.centering.descent_speed(height) if (centred and certain and recent) else 0.0
+        await self.send(np.array([vel_h[0], vel_h[1], vz]), math.degrees(est.heading))
+
+    async def run_state_safety_hold(self) -> None:
+        s = self.m.safety
+        verdict = self.safety.assess(self.now(), self.height_above_pad())
+        if verdict.clear:
+            self.ctx.clear_since = self.ctx.clear_since or self.now()
+            if self.now() - self.ctx.clear_since >= s.clear_for_s:
+                if await self.switch_to_center_descend(f"pad clear for {s.clear_for_s:.0f} s, resuming"):
+                    return
+                await self.switch_to_retry_climb("pad lost during the safety hold")
+                return
+        else:
+            self.ctx.clear_since = None
+        if self._timed_out(s.hold_timeout_s):
+            await self.switch_to_fallback(f"pad not clear for {s.hold_timeout_s:.0f} s ({verdict.reason})")
+            return
+        pos = self.position()
+        est = self.pipeline.estimate
+        target = self.ctx.hold_position.copy()
+        if est is not None and est.age(self.now()) < self.m.descent.target_lost_timeout_s:
+            target[:2] = est.position_ned[:2]
+        vel = goto_velocity(pos, target, 1.0, self.vehicle.max_climb_speed_m_s)
+        await self.send(vel, self.pad_heading_deg())
+
+    async def run_state_retry_climb(self) -> None:
+        r = self.m.retry
+        pos = self.position()
+        target = self.ctx.target
+        if abs(target[2] - pos[2]) < RETRY_REACHED_M:
+            await self.switch_to_acquire(f"climbed to {r.climb_to_height_m:.0f} m, looking again")
+            return
+        if self._timed_out(r.timeout_s):
+            await self.switch_to_fallback(f"retry climb not completed in {r.timeout_s:.0f} s")
+            return
+        vel = goto_velocity(pos, target, 1.0, self.vehicle.max_climb_speed_m_s)
+        await self.send(vel, self.pad_heading_deg())
+
+    async def run_state_touchdown(self) -> None:
+        t = self.link.telemetry
+        if t.landed_state == "ON_GROUND" or not t.armed:
+            await self.switch_to_landed("touchdown detected by the autopilot")
+            return
+        if self._timed_out(self.m.touchdown.timeout_s):
+            await self.switch_to_fallback(f"no touchdown detected in {self.m.touchdown.timeout_s:.0f} s")
+            return
+        est = self.pipeline.estimate
+        pos = self.position()
+        vel_h = np.zeros(2)
+        if est is not None:
+            vel_h = self.centering.horizontal(self.now(), est.position_ned[:2] - pos[:2], self.height_above_pad())
+        await self.send(np.array([vel_h[0], vel_h[1], self.m.touchdown.speed_m_s]), self.pad_heading_deg())
+
+    # ------------------------------------------------------------------ main loop
+
+    def _link_lost(self) -> bool:
+        t = self.link.telemetry
+        return not t.connected and self.now() - t.local_t > LINK_LOST_TIMEOUT_S
+
+    async def run(self) -> LandingResult:
+        self.started_t = self.now()
+        await self.link.wait_ready()
+        if await self.switch_to_gps_return():
+            period = 1.0 / self.m.link.setpoint_rate_hz
+            while self.phase not in TERMINAL:
+                tick = self.now()
+                if self.link.control_loss is not None:
+                    await self.switch_to_pilot_override()
+                    break
+                try:
+                    if self.pipeline.error is not None:
+                        raise RuntimeError(f"perception failed: {self.pipeline.error}")
+                    if self._link_lost():
+                        raise RuntimeError("telemetry lost")
+                    await self.RUNNERS[self.phase]()
+                except Exception as exc:
+                    if self.link.control_loss is not None:
+                        continue
+                    log.exception("internal failure in phase %s", self.phase.value)
+                    await self.switch_to_fallback(f"internal error: {exc}")
+                    break
+                await asyncio.sleep(max(0.0, tick + period - self.now()))
+        if self._status_tasks:
+            await asyncio.wait(list(self._status_tasks), timeout=1.0)
+        last = self.transitions[-1] if self.transitions else Transition(self.now(), self.phase, "")
+        return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
+                             self.started_t, self.now())

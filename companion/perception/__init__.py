@@ -1,0 +1,1 @@
+"""Perception: pad detectors (ArUco, pattern) and, later, obstacle detectors."""

@@ -1,0 +1,1 @@
+"""Sensors the companion reads directly: cameras (frame sources)."""

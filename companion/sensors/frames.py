@@ -1,0 +1,132 @@
+"""Frame sources: anything that yields (image, capture time).
+
+A real camera, a video file, an RTSP stream or GStreamer pipeline (all through OpenCV's
+VideoCapture) and the simulator's renderer implement the same interface, so the landing
+code cannot tell them apart. Capture runs in its own thread and keeps only the newest frame:
+a landing controller wants the latest view, never a backlog.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import CompanionError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Frame:
+    image: np.ndarray  # HxWx3 BGR uint8
+    timestamp: float  # capture time, time.monotonic() seconds
+    seq: int
+
+
+class FrameSourceError(CompanionError):
+    exit_code = 4
+
+
+class FrameSource:
+    """Base: a capture thread filling a one-frame mailbox; `next_frame` awaits a newer one."""
+
+    name = "frames"
+
+    def __init__(self) -> None:
+        self._latest: Frame | None = None
+        self._cond = threading.Condition()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._error: BaseException | None = None
+        self._seq = 0
+
+    # Subclasses implement: open, capture one frame (blocking; returns image and capture time), close.
+    def _open(self) -> None: ...
+
+    def _capture(self) -> tuple[np.ndarray, float] | None:
+        raise NotImplementedError
+
+    def _close(self) -> None: ...
+
+    def start(self) -> None:
+        self._open()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"{self.name}-capture", daemon=True)
+        self._thread.start()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._close()
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                got = self._capture()
+                if got is None:
+                    continue
+                image, stamp = got
+                with self._cond:
+                    self._seq += 1
+                    self._latest = Frame(image, stamp, self._seq)
+                    self._cond.notify_all()
+        except BaseException as exc:  # reported to the consumer, never swallowed
+            log.exception("frame source %s failed", self.name)
+            with self._cond:
+                self._error = exc
+                self._cond.notify_all()
+
+    def _wait_newer(self, after_seq: int, timeout: float) -> Frame | None:
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            while True:
+                if self._error is not None:
+                    raise FrameSourceError(f"camera '{self.name}' failed: {self._error}")
+                if self._latest is not None and self._latest.seq > after_seq:
+                    return self._latest
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return None
+                self._cond.wait(left)
+
+    async def next_frame(self, after_seq: int, timeout: float = 0.5) -> Frame | None:
+        """The newest frame with seq > after_seq, or None if none came within timeout."""
+        return await asyncio.to_thread(self._wait_newer, after_seq, timeout)
+
+
+class VideoCaptureSource(FrameSource):
+    """OpenCV VideoCapture: a device index ("0"), a file, an RTSP URL or a GStreamer pipeline."""
+
+    def __init__(self, spec: str) -> None:
+        super().__init__()
+        self.spec = spec
+        self.name = f"videocapture:{spec}"
+        self._cap = None
+
+    def _open(self) -> None:
+        import cv2
+
+        source = int(self.spec) if self.spec.isdigit() else self.spec
+        backend = cv2.CAP_GSTREAMER if "!" in self.spec else cv2.CAP_ANY
+        self._cap = cv2.VideoCapture(source, backend)
+        if not self._cap.isOpened():
+            raise FrameSourceError(f"camera '{self.spec}': cannot open (device, file or pipeline)")
+
+    def _capture(self):
+        ok, image = self._cap.read()
+        stamp = time.monotonic()
+        if not ok:
+            raise FrameSourceError(f"camera '{self.spec}': no frame (end of stream or device lost)")
+        if image.ndim != 3 or image.shape[2] != 3:
+            raise FrameSourceError(f"camera '{self.spec}': expected a BGR frame, got shape {image.shape}")
+        return image, stamp
+
+    def _close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()

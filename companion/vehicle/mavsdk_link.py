@@ -1,0 +1,309 @@
+"""The vehicle link over MAVSDK 4.x: telemetry in, offboard velocity setpoints and commands out.
+
+This is the only module that knows MAVSDK. It enforces the first safety rule itself: once the
+pilot or the autopilot takes the vehicle out of OFFBOARD, the link stops streaming at once
+(a zero setpoint, then the offboard plugin is torn down so MAVSDK's 20 Hz re-send ends) and
+refuses further setpoints. It never answers a foreign mode change with a mode command.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+from mavsdk import logging as mavsdk_logging
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync, MavlinkMessage
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+from mavsdk.asyncio.plugins.server_utility import ServerUtilityAsync, StatusTextType
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+
+from ..config import LinkConfig
+from ..control.centering import VelocitySetpoint
+from ..errors import LinkError
+from ..estimation.vehicle_state import StateHistory
+
+log = logging.getLogger(__name__)
+
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAVLINK_MSG_ID_HEARTBEAT = 0
+OFFBOARD_CONFIRM_TIMEOUT_S = 2.0
+STATUSTEXT_MAX_CHARS = 50
+SEVERITY = {
+    "info": StatusTextType.INFO, "notice": StatusTextType.NOTICE, "warning": StatusTextType.WARNING,
+    "error": StatusTextType.ERROR, "critical": StatusTextType.CRITICAL,
+}
+
+
+_mavsdk_log = logging.getLogger("mavsdk")
+
+
+def _route_mavsdk_logs(level, message, file, line) -> bool:
+    # MAVSDK's C++ core prints to stdout by default; send it through Python logging instead.
+    py_level = logging.WARNING if level >= mavsdk_logging.LogLevel.WARN else logging.DEBUG
+    _mavsdk_log.log(py_level, "%s", message)
+    return True
+
+
+mavsdk_logging.log_subscribe(_route_mavsdk_logs)
+
+
+@dataclass
+class Telemetry:
+    """Latest values, each with its receive time (monotonic s)."""
+
+    flight_mode: str = "UNKNOWN"
+    armed: bool = False
+    landed_state: str = "UNKNOWN"
+    latitude_deg: float = math.nan
+    longitude_deg: float = math.nan
+    relative_altitude_m: float = math.nan
+    absolute_altitude_m: float = math.nan
+    global_t: float = -math.inf
+    position_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    velocity_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    local_t: float = -math.inf
+    yaw: float = math.nan
+    attitude_t: float = -math.inf
+    rangefinder_m: float = math.nan
+    rangefinder_t: float = -math.inf
+    connected: bool = False
+    mode_t: float = -math.inf
+
+
+@dataclass
+class ControlLoss:
+    t: float
+    mode: str
+    why: str = field(default="")
+
+
+class MavsdkLink:
+    def __init__(self, url: str, cfg: LinkConfig):
+        self.url = url
+        self.cfg = cfg
+        self.telemetry = Telemetry()
+        self.history = StateHistory()
+        self.control_loss: ControlLoss | None = None
+        self._mavsdk: Mavsdk | None = None
+        self._system = None
+        self._tasks: list[asyncio.Task] = []
+        self._gens: list = []
+        self._offboard: OffboardAsync | None = None
+        self._in_control = False
+        self._offboard_seen = False
+        self._expected_modes: set[str] = set()
+        self.setpoints_sent = 0
+
+    # ------------------------------------------------------------------ connection
+
+    async def connect(self) -> None:
+        self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except Exception as exc:
+            raise LinkError(f"cannot open MAVLink connection '{self.url}': {exc}") from None
+        self._system = await self._mavsdk.first_autopilot(timeout_s=self.cfg.connect_timeout_s)
+        if self._system is None:
+            raise LinkError(f"no autopilot heard on '{self.url}' within {self.cfg.connect_timeout_s:.0f} s")
+        self._telemetry = TelemetryAsync(self._system)
+        self._action = ActionAsync(self._system)
+        self._status = ServerUtilityAsync(self._system)
+        self._direct = MavlinkDirectAsync(self._system)
+        self.telemetry.connected = True
+        self._watch(self._telemetry.subscribe_flight_mode(), self._on_mode)
+        self._watch(self._telemetry.subscribe_armed(), self._on_armed)
+        self._watch(self._telemetry.subscribe_landed_state(), self._on_landed)
+        self._watch(self._telemetry.subscribe_position(), self._on_position)
+        self._watch(self._telemetry.subscribe_position_velocity_ned(), self._on_local)
+        self._watch(self._telemetry.subscribe_attitude_euler(), self._on_attitude)
+        self._watch(self._telemetry.subscribe_distance_sensor(), self._on_distance)
+        self._watch(self._system.is_connected_state(), self._on_connected)
+        await self._request_heartbeat_rate(self.cfg.heartbeat_rate_hz)
+
+    async def _request_heartbeat_rate(self, hz: float) -> None:
+        # Mode changes reach us by HEARTBEAT; PX4 sends it at 1 Hz unless asked for more.
+        fields = {
+            "target_system": 1, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+            "param1": MAVLINK_MSG_ID_HEARTBEAT, "param2": 1e6 / hz, "param3": 0, "param4": 0, "param5": 0,
+            "param6": 0, "param7": 0,
+        }
+        msg = MavlinkMessage(message_name="COMMAND_LONG", system_id=0, component_id=0, target_system_id=1,
+                             target_component_id=1, fields_json=json.dumps(fields))
+        try:
+            await self._direct.send_message(msg)
+        except Exception as exc:  # not fatal: mode changes are then seen within ~1 s
+            log.warning("could not request heartbeat rate: %s", exc)
+
+    def _watch(self, gen, handler) -> None:
+        async def pump():
+            try:
+                async for item in gen:
+                    handler(item)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("telemetry stream failed")
+
+        self._gens.append(gen)
+        self._tasks.append(asyncio.ensure_future(pump()))
+
+    async def wait_ready(self, timeout_s: float = 10.0) -> None:
+        """Until position, attitude and mode have all been heard."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            t = self.telemetry
+            if self.history.ready() and t.flight_mode != "UNKNOWN" and math.isfinite(t.latitude_deg):
+                return
+            await asyncio.sleep(0.05)
+        raise LinkError(f"autopilot on '{self.url}' sends no position, attitude or mode telemetry")
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            try:
+                await task
+            except BaseException:
+                pass
+        for gen in self._gens:
+            try:
+                await gen.aclose()
+            except BaseException:
+                pass
+        self._tasks.clear()
+        self._gens.clear()
+        if self._offboard is not None:
+            self._offboard.destroy()
+            self._offboard = None
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
+
+    # ------------------------------------------------------------------ telemetry handlers
+
+    def _on_mode(self, mode) -> None:
+        name = FlightMode(mode).name if not isinstance(mode, FlightMode) else mode.name
+        t = self.telemetry
+        t.flight_mode, t.mode_t = name, time.monotonic()
+        if not self._in_control:
+            return
+        if name == "OFFBOARD":
+            self._offboard_seen = True
+            return
+        if not self._offboard_seen or name in self._expected_modes:
+            return
+        # Somebody else changed the mode: stop commanding now, before anything else runs.
+        self._release()
+        self.control_loss = ControlLoss(time.monotonic(), name, "mode changed by pilot or autopilot")
+        log.warning("mode changed to %s by pilot or autopilot: companion stops commanding", name)
+
+    def _on_armed(self, armed: bool) -> None:
+        self.telemetry.armed = bool(armed)
+
+    def _on_landed(self, state) -> None:
+        self.telemetry.landed_state = LandedState(state).name if not isinstance(state, LandedState) else state.name
+
+    def _on_position(self, p) -> None:
+        t = self.telemetry
+        t.latitude_deg, t.longitude_deg = p.latitude_deg, p.longitude_deg
+        t.relative_altitude_m, t.absolute_altitude_m = p.relative_altitude_m, p.absolute_altitude_m
+        t.global_t = time.monotonic()
+
+    def _on_local(self, pv) -> None:
+        now = time.monotonic()
+        pos = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
+        self.telemetry.position_ned = pos
+        self.telemetry.velocity_ned = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
+        self.telemetry.local_t = now
+        self.history.add_position(now, pos)
+
+    def _on_attitude(self, e) -> None:
+        now = time.monotonic()
+        yaw = math.radians(e.yaw_deg)
+        self.telemetry.yaw, self.telemetry.attitude_t = yaw, now
+        self.history.add_attitude(now, math.radians(e.roll_deg), math.radians(e.pitch_deg), yaw)
+
+    def _on_distance(self, d) -> None:
+        self.telemetry.rangefinder_m = d.current_distance_m
+        self.telemetry.rangefinder_t = time.monotonic()
+
+    def _on_connected(self, connected: bool) -> None:
+        self.telemetry.connected = bool(connected)
+
+    # ------------------------------------------------------------------ control
+
+    @property
+    def in_control(self) -> bool:
+        return self._in_control and self.control_loss is None
+
+    @staticmethod
+    def _mavsdk_setpoint(sp: VelocitySetpoint) -> VelocityNedYaw:
+        return VelocityNedYaw(sp.north_m_s, sp.east_m_s, sp.down_m_s, sp.yaw_deg)
+
+    async def start_offboard(self, first: VelocitySetpoint) -> None:
+        """Stream `first`, switch to OFFBOARD and wait until the autopilot reports it."""
+        if self.control_loss is not None:
+            raise LinkError("control was taken by the pilot or autopilot; not starting offboard again")
+        self._offboard = self._offboard or OffboardAsync(self._system)
+        await self._offboard.set_velocity_ned(self._mavsdk_setpoint(first))
+        self._in_control = True
+        self._offboard_seen = self.telemetry.flight_mode == "OFFBOARD"
+        try:
+            await self._offboard.start()
+        except Exception as exc:
+            self._release()
+            raise LinkError(f"autopilot refused OFFBOARD: {exc}") from None
+        deadline = time.monotonic() + OFFBOARD_CONFIRM_TIMEOUT_S
+        while not self._offboard_seen and time.monotonic() < deadline and self.control_loss is None:
+            await asyncio.sleep(0.02)
+        if not self._offboard_seen:
+            self._release()
+            raise LinkError(f"autopilot did not report OFFBOARD within {OFFBOARD_CONFIRM_TIMEOUT_S} s")
+
+    async def send(self, sp: VelocitySetpoint) -> bool:
+        """One setpoint; False (and nothing sent) if the companion is no longer in control."""
+        if not self.in_control or self._offboard is None:
+            return False
+        await self._offboard.set_velocity_ned(self._mavsdk_setpoint(sp))
+        self.setpoints_sent += 1
+        return True
+
+    def _release(self) -> None:
+        """Stop streaming without sending any mode command."""
+        self._in_control = False
+        off, self._offboard = self._offboard, None
+        if off is not None:
+            try:
+                # Zero first, so a re-send racing the teardown cannot carry motion.
+                off._plugin.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, math.degrees(self.telemetry.yaw or 0.0)))
+            except Exception:
+                pass
+            off.destroy()
+
+    async def release(self) -> None:
+        """Stop streaming setpoints, with no mode command (after touchdown and disarm)."""
+        self._release()
+
+    async def hand_over(self, mode: str) -> None:
+        """Give the vehicle a defined behaviour (HOLD, LAND or RTL) and stop streaming."""
+        self._expected_modes.add(mode)
+        command = {"HOLD": self._action.hold, "LAND": self._action.land, "RETURN_TO_LAUNCH": self._action.return_to_launch}[mode]
+        try:
+            await command()
+        finally:
+            self._release()
+
+    async def disarm(self) -> None:
+        await self._action.disarm()
+
+    async def status_text(self, text: str, severity: str = "info") -> None:
+        try:
+            await self._status.send_status_text(SEVERITY[severity], text[:STATUSTEXT_MAX_CHARS])
+        except Exception as exc:
+            log.warning("STATUSTEXT not sent: %s", exc)

@@ -1,0 +1,118 @@
+"""What the fake autopilot saw, for tests and the `sim` summary to judge the companion by."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass
+class FlightRecord:
+    raw: dict
+
+    @property
+    def touchdown(self) -> dict | None:
+        return self.raw["touchdown"]
+
+    @property
+    def landing_error_m(self) -> float | None:
+        td = self.touchdown
+        return None if td is None else td["error_m"]
+
+    def mode_changes(self) -> list[tuple[float, str, str]]:
+        return [tuple(m) for m in self.raw["modes"]]
+
+    def setpoints(self) -> list[tuple]:
+        return self.raw["setpoints"]
+
+    def commands(self) -> list[tuple]:
+        return self.raw["commands"]
+
+    def statustexts(self) -> list[str]:
+        return [t[2] for t in self.raw["statustext"]]
+
+    def events(self) -> list[str]:
+        return [e[1] for e in self.raw["events"]]
+
+    def offboard_intervals(self) -> list[tuple[float, float]]:
+        """(start, end) of each stretch the vehicle spent armed in OFFBOARD."""
+        out = []
+        disarmed = self.raw.get("disarmed_t")
+        for a, b in self._mode_intervals("OFFBOARD"):
+            if disarmed is not None:
+                if disarmed <= a:
+                    continue
+                b = min(b, disarmed)
+            out.append((a, b))
+        return out
+
+    def _mode_intervals(self, wanted: str) -> list[tuple[float, float]]:
+        out, start = [], None
+        for t, mode, _cause in self.mode_changes():
+            if mode == wanted and start is None:
+                start = t
+            elif mode != wanted and start is not None:
+                out.append((start, t))
+                start = None
+        if start is not None:
+            last = self.raw["trajectory"][-1][0] if self.raw["trajectory"] else start
+            out.append((start, last))
+        return out
+
+    def host_stalls(self) -> list[tuple[float, float]]:
+        """(start, end) of the times the simulator's own loop could not run: the host froze."""
+        return [(t - d, t) for t, d in self.raw.get("loop_stalls", [])]
+
+    def max_setpoint_gap_in_offboard(self, until: float | None = None, excuse_host_stalls: bool = False) -> float:
+        """Longest gap between consecutive setpoints received while in OFFBOARD (seconds).
+
+        With excuse_host_stalls, time during which the simulator itself was frozen (the whole
+        virtual machine paused, as happens on shared CI hosts) is taken out of each gap: nothing
+        on the machine could send then. A companion that merely falls behind is not excused,
+        since the simulator's own loop keeps running in its own process.
+        """
+        times = np.array([s[0] for s in self.setpoints()])
+        stalls = self.host_stalls() if excuse_host_stalls else []
+        worst = 0.0
+        for start, end in self.offboard_intervals():
+            end = min(end, until) if until is not None else end
+            inside = times[(times >= start) & (times <= end)]
+            edges = np.concatenate([[start], inside, [end]])
+            for a, b in zip(edges[:-1], edges[1:]):
+                frozen = sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in stalls)
+                worst = max(worst, float(b - a - frozen))
+        return worst
+
+    def trajectory(self) -> np.ndarray:
+        """Columns: t, n, e, d, vn, ve, vd, yaw (true state)."""
+        return np.array([row[:8] for row in self.raw["trajectory"]], dtype=float)
+
+    def time_of_mode(self, mode: str, cause: str | None = None) -> float | None:
+        for t, m, c in self.mode_changes():
+            if m == mode and (cause is None or c == cause):
+                return t
+        return None
+
+    def summary(self) -> dict:
+        td = self.touchdown
+        return {
+            "scenario": self.raw["scenario"],
+            "touchdown": td,
+            "landing_error_m": None if td is None else round(td["error_m"], 4),
+            "final_mode": self.mode_changes()[-1][1] if self.mode_changes() else None,
+            "max_setpoint_gap_s": round(self.max_setpoint_gap_in_offboard(), 4),
+            "max_setpoint_gap_excluding_host_stalls_s": round(self.max_setpoint_gap_in_offboard(excuse_host_stalls=True), 4),
+            "host_stalls": len(self.host_stalls()),
+            "events": self.events(),
+            "yaw_error_deg": None if td is None else round(td["yaw_error_deg"], 2),
+        }
+
+
+def horizontal_speed(traj: np.ndarray) -> np.ndarray:
+    return np.hypot(traj[:, 4], traj[:, 5])
+
+
+def finite(x: float) -> bool:
+    return x is not None and math.isfinite(x)

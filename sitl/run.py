@@ -1,0 +1,76 @@
+"""One simulated landing: fake autopilot + simulated camera + the very same landing code."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from companion.camera import CameraModel
+from companion.config import LoadedMission, load_camera
+from companion.daemon import fly_landing
+from companion.landing.phases import LandingResult
+from companion.pads import ArucoPadGeometry
+from companion.vehicle.mavsdk_link import MavsdkLink
+
+from .camera import SimulatedCamera
+from .harness import SimulatedVehicle
+from .record import FlightRecord
+from .scenario import Scenario
+
+log = logging.getLogger(__name__)
+SETTLE_AFTER_LANDING_S = 0.5
+
+
+@dataclass
+class SimOutcome:
+    result: LandingResult | None
+    record: FlightRecord
+    error: str | None = None
+
+    @property
+    def landing_error_m(self) -> float | None:
+        return self.record.landing_error_m
+
+    def summary(self) -> dict:
+        r = self.result
+        out = {
+            "outcome": r.outcome.value if r else "error",
+            "reason": r.reason if r else self.error,
+            "landing_error_m": None if self.landing_error_m is None else round(self.landing_error_m, 4),
+            "retries": r.retries if r else None,
+            "holds": r.holds if r else None,
+            "duration_s": round(r.ended_t - r.started_t, 2) if r else None,
+            "time_per_phase_s": {k: round(v, 2) for k, v in r.time_per_phase().items()} if r else {},
+            "phases": [t.phase.value for t in r.transitions] if r else [],
+        }
+        out["autopilot"] = self.record.summary()
+        return out
+
+
+def true_camera(loaded: LoadedMission, scenario: Scenario, scenario_path: Path) -> CameraModel:
+    if scenario.camera.config is None:
+        return CameraModel.from_config(loaded.camera)
+    return CameraModel.from_config(load_camera((scenario_path.parent / scenario.camera.config).resolve()))
+
+
+async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Path, safety=None,
+                   on_transition=None, on_started=None) -> SimOutcome:
+    vehicle = SimulatedVehicle(scenario, loaded).start()
+    result, error = None, None
+    link = MavsdkLink(vehicle.url, loaded.mission.link)
+    try:
+        camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
+                                 ArucoPadGeometry.from_config(loaded.mission.pad.aruco), scenario.camera, seed=scenario.seed)
+        if on_started is not None:
+            on_started(vehicle)
+        await link.connect()
+        result = await asyncio.wait_for(fly_landing(loaded, link, camera, safety, on_transition), scenario.time_limit_s)
+        await asyncio.sleep(SETTLE_AFTER_LANDING_S)
+    except asyncio.TimeoutError:
+        error = f"scenario time limit of {scenario.time_limit_s:.0f} s reached"
+    finally:
+        await link.close()
+        record = vehicle.stop()
+    return SimOutcome(result, record, error)

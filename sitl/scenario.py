@@ -1,0 +1,148 @@
+"""Simulation scenarios: the world the fake autopilot and the simulated camera share.
+
+A scenario says where the vehicle starts, where the pad truly is (the mission's surveyed
+position plus a survey error), the wind, the GPS error, the camera's impairments, scripted
+events (a pilot taking over, the camera going blind) and how the autopilot behaves.
+Scenario files live in sitl/scenarios/; `companion sim --scenario NAME` finds them by name.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+from pydantic import Field
+
+from companion.config import NonNegFloat, PositiveFloat, Strict, _read_yaml, parse_model
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+
+class Home(Strict):
+    latitude_deg: float = 47.397742
+    longitude_deg: float = 8.545594
+    altitude_amsl_m: float = 488.0
+
+
+class Start(Strict):
+    # Relative to the mission's pad position, metres; the vehicle starts hovering (armed, HOLD).
+    north_m: float = -25.0
+    east_m: float = 15.0
+    height_m: PositiveFloat = 20.0
+    heading_deg: float = 0.0
+
+
+class PadTruth(Strict):
+    # Where the pad really is, relative to where the mission says it is.
+    survey_error_north_m: float = 0.0
+    survey_error_east_m: float = 0.0
+    heading_error_deg: float = 0.0
+
+
+class Wind(Strict):
+    speed_m_s: NonNegFloat = 0.0
+    from_direction_deg: float = 270.0
+    gust_sigma_m_s: NonNegFloat = 0.0
+    gust_tau_s: PositiveFloat = 2.0
+
+
+class Gps(Strict):
+    bias_north_m: float = 0.0
+    bias_east_m: float = 0.0
+    bias_down_m: float = 0.0
+    # Slow wander of the position estimate (first-order Gauss-Markov) and white noise.
+    drift_sigma_m: NonNegFloat = 0.03
+    drift_tau_s: PositiveFloat = 60.0
+    noise_m: NonNegFloat = 0.005
+
+
+class Lighting(Strict):
+    # Image gain oscillating between min and max with the period (sun and clouds).
+    gain_min: PositiveFloat = 1.0
+    gain_max: PositiveFloat = 1.0
+    period_s: PositiveFloat = 20.0
+
+
+class CameraBlackout(Strict):
+    # The camera delivers black frames (lens covered, sun glare) once the true height of the
+    # vehicle first drops below below_height_m, for duration_s.
+    below_height_m: PositiveFloat
+    duration_s: PositiveFloat
+
+
+class SimCamera(Strict):
+    # The true camera, if it differs from the mission's calibrated one (path relative to the
+    # scenario file); by default the calibration is exact.
+    config: str | None = None
+    fps: Annotated[float, Field(gt=0, le=120)] = 30.0
+    noise_sigma: NonNegFloat = 2.0
+    blur_sigma_px: NonNegFloat = 0.0
+    lighting: Lighting = Lighting()
+    blackouts: tuple[CameraBlackout, ...] = ()
+
+
+class Rangefinder(Strict):
+    enabled: bool = True
+    max_distance_m: PositiveFloat = 30.0
+    noise_m: NonNegFloat = 0.02
+
+
+class PilotAction(Strict):
+    # The pilot switches mode when the true height first drops below this (in the given mode).
+    below_height_m: PositiveFloat
+    while_mode: str = "OFFBOARD"
+    set_mode: Literal["POSCTL", "ALTCTL", "HOLD", "LAND", "RTL"] = "POSCTL"
+
+
+class Autopilot(Strict):
+    # PX4 COM_OF_LOSS_T and COM_OBL_RC_ACT (simplified to hold or land).
+    offboard_loss_timeout_s: PositiveFloat = 1.0
+    offboard_loss_action: Literal["hold", "land"] = "hold"
+    # PX4 COM_DISARM_LAND
+    auto_disarm_s: NonNegFloat = 2.0
+    heartbeat_rate_hz: PositiveFloat = 1.0
+    land_speed_m_s: PositiveFloat = 0.7
+    rtl_altitude_m: PositiveFloat = 30.0
+
+
+class Airframe(Strict):
+    # Velocity loop: PI on ground velocity, acceleration limited (first-order-like response).
+    velocity_gain_per_s: PositiveFloat = 3.0
+    velocity_integral_per_s2: NonNegFloat = 1.5
+    max_horizontal_accel_m_s2: PositiveFloat = 4.0
+    max_vertical_accel_m_s2: PositiveFloat = 3.0
+    max_horizontal_speed_m_s: PositiveFloat = 10.0
+    max_yaw_rate_deg_s: PositiveFloat = 60.0
+    # Air drag per unit relative air speed (1/s): how hard wind pushes the vehicle.
+    drag_per_s: NonNegFloat = 0.35
+    # Height of the reference point above the ground when landed.
+    gear_height_m: NonNegFloat = 0.0
+
+
+class Scenario(Strict):
+    name: str
+    description: str = ""
+    seed: int = 1
+    time_limit_s: PositiveFloat = 120.0
+    home: Home = Home()
+    start: Start = Start()
+    pad: PadTruth = PadTruth()
+    wind: Wind = Wind()
+    gps: Gps = Gps()
+    camera: SimCamera = SimCamera()
+    rangefinder: Rangefinder = Rangefinder()
+    pilot: tuple[PilotAction, ...] = ()
+    autopilot: Autopilot = Autopilot()
+    airframe: Airframe = Airframe()
+
+
+def scenario_path(name_or_path: str) -> Path:
+    p = Path(name_or_path)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    return SCENARIO_DIR / f"{name_or_path}.yaml"
+
+
+def load_scenario(name_or_path: str) -> tuple[Scenario, Path]:
+    path = scenario_path(name_or_path)
+    return parse_model(Scenario, _read_yaml(path), path), path
