@@ -148,8 +148,8 @@ class AlignmentConfig(Strict):
 
 
 class PidConfig(Strict):
-    kp: NonNegFloat = 0.9
-    ki: NonNegFloat = 0.08
+    kp: NonNegFloat = 1.5
+    ki: NonNegFloat = 0.2
     kd: NonNegFloat = 0.05
     integral_limit: NonNegFloat = 0.6  # m/s contribution
 
@@ -166,6 +166,9 @@ class DescentConfig(Strict):
     # Horizontal speed limit = clamp(height * gain, min, max) near the pad.
     max_horizontal_speed_m_s: PositiveFloat = 2.5
     target_lost_timeout_s: PositiveFloat = 1.5
+    # Below this height the pad may leave the view (camera offset, tilt): losing it there while
+    # centred commits to the final descent on the last estimate instead of climbing away.
+    blind_commit_height_m: PositiveFloat = 1.0
     # The estimate must have been updated this recently to descend at all.
     max_estimate_age_s: PositiveFloat = 0.5
     timeout_s: PositiveFloat = 120.0
@@ -174,7 +177,7 @@ class DescentConfig(Strict):
 class TouchdownConfig(Strict):
     # Below this height above the pad the vehicle commits: final descent without vision.
     commit_height_m: PositiveFloat = 0.5
-    speed_m_s: PositiveFloat = 0.5
+    speed_m_s: PositiveFloat = 0.8
     timeout_s: PositiveFloat = 15.0
 
 

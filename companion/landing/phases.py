@@ -390,10 +390,16 @@ class LandingStateMachine:
     async def run_state_center_descend(self) -> None:
         d = self.m.descent
         est = self.fresh_estimate(d.target_lost_timeout_s)
-        if est is None:
-            await self.switch_to_retry_climb(f"pad lost for > {d.target_lost_timeout_s} s at {self.height_above_pad():.1f} m")
-            return
         height = self.height_above_pad()
+        if est is None:
+            last = self.pipeline.estimate
+            error = float(np.linalg.norm(last.position_ned[:2] - self.position()[:2])) if last is not None else math.inf
+            if height < d.blind_commit_height_m and error < 2 * self.centering.cone_radius(height):
+                await self.switch_to_touchdown(f"pad out of view at {height:.2f} m, {error * 100:.0f} cm off: "
+                                               "final descent on the last estimate")
+                return
+            await self.switch_to_retry_climb(f"pad lost for > {d.target_lost_timeout_s} s at {height:.1f} m")
+            return
         verdict = self.safety.assess(self.now(), height)
         if not verdict.clear:
             await self.switch_to_safety_hold(f"pad not clear: {verdict.reason}")
@@ -407,8 +413,13 @@ class LandingStateMachine:
         certain = est.horizontal_sigma_m < self.centering.cone_radius(height)
         recent = est.age(self.now()) < d.max_estimate_age_s
         if height < self.m.touchdown.commit_height_m and centred:
-            await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off")
-            return
+            # Commit only if, drifting as it is now, the vehicle would still touch down centred:
+            # gusts move it during the last half metre too.
+            t_go = height / self.m.touchdown.speed_m_s
+            drift = np.array(self.link.telemetry.velocity_ned[:2]) * t_go
+            if self.centering.inside_cone(error - drift, height):
+                await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off")
+                return
         vz = self.centering.descent_speed(height) if (centred and certain and recent) else 0.0
         await self.send(np.array([vel_h[0], vel_h[1], vz]), math.degrees(est.heading))
 

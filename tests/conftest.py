@@ -1,0 +1,23 @@
+import asyncio
+from pathlib import Path
+
+import pytest
+
+from companion.config import load_mission
+from sitl.run import simulate
+from sitl.scenario import load_scenario
+
+REPO = Path(__file__).resolve().parent.parent
+DEMO_MISSION = REPO / "missions" / "demo.yaml"
+
+
+@pytest.fixture(scope="session")
+def demo_mission():
+    return load_mission(DEMO_MISSION)
+
+
+def fly(scenario_name: str, mission=None, safety=None, on_started=None):
+    """One full simulated landing through MAVSDK against the fake autopilot."""
+    loaded = mission or load_mission(DEMO_MISSION)
+    scenario, path = load_scenario(scenario_name)
+    return asyncio.run(simulate(loaded, scenario, path, safety=safety, on_started=on_started))

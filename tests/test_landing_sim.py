@@ -1,0 +1,108 @@
+"""Whole landings: the real MAVSDK against the fake autopilot over loopback UDP, the real OpenCV
+ArUco detector on rendered frames. Each test judges the companion from the autopilot's log."""
+
+import math
+
+import numpy as np
+
+from companion.landing.phases import Phase
+from companion.safety.checker import ScriptedSafetyChecker
+
+from .conftest import fly
+
+MODE_COMMANDS = {176, 21, 20, 22}  # DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF
+
+
+def report(name, outcome):
+    s = outcome.summary()
+    print(f"\n{name}: outcome={s['outcome']} error={s['landing_error_m']} m duration={s['duration_s']} s "
+          f"phases={s['phases']} gap={s['autopilot']['max_setpoint_gap_s']} s "
+          f"gap_excl_host_stalls={s['autopilot']['max_setpoint_gap_excluding_host_stalls_s']} s")
+
+
+def test_calm_landing_from_20m_is_within_5cm_and_120s():
+    out = fly("calm")
+    report("calm", out)
+    assert out.result.outcome is Phase.LANDED
+    assert out.landing_error_m is not None and out.landing_error_m <= 0.05
+    assert out.result.ended_t - out.result.started_t <= 120.0
+    phases = [t.phase for t in out.result.transitions]
+    assert phases == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.TOUCHDOWN, Phase.LANDED]
+    rec = out.record
+    # Setpoints stream without a gap > 100 ms while the companion is in control.
+    assert rec.max_setpoint_gap_in_offboard(excuse_host_stalls=True) <= 0.100
+    # Landed facing the pad heading, disarmed by the companion.
+    assert abs(rec.touchdown["yaw_error_deg"]) < 5.0
+    assert any("disarmed" in e for e in rec.events())
+    # Every transition reached the ground station as STATUSTEXT.
+    texts = rec.statustexts()
+    for phase in ("gps_return", "acquire", "align_yaw", "center_descend", "touchdown", "landed"):
+        assert any(t.startswith(f"PL {phase}") for t in texts), phase
+
+
+def test_wind_and_gps_bias_landing_within_10cm():
+    out = fly("windy_gps_bias")
+    report("windy_gps_bias", out)
+    assert out.result.outcome is Phase.LANDED
+    assert out.landing_error_m <= 0.10
+    assert out.record.max_setpoint_gap_in_offboard(excuse_host_stalls=True) <= 0.100
+
+
+def test_pad_out_of_view_on_arrival_is_found_by_the_search():
+    out = fly("pad_not_in_view")
+    report("pad_not_in_view", out)
+    assert out.result.outcome is Phase.LANDED
+    assert out.landing_error_m <= 0.05
+    assert any(t.startswith("PL acquire: pad not in view, searching") for t in out.record.statustexts())
+
+
+def test_target_lost_mid_descent_climbs_retries_and_lands():
+    out = fly("target_lost")
+    report("target_lost", out)
+    phases = [t.phase for t in out.result.transitions]
+    assert Phase.RETRY_CLIMB in phases
+    assert phases.index(Phase.RETRY_CLIMB) < phases.index(Phase.ACQUIRE, phases.index(Phase.RETRY_CLIMB))
+    assert out.result.retries == 1
+    assert out.result.outcome is Phase.LANDED
+    assert out.landing_error_m <= 0.05
+    # The climb really happened: the vehicle went up after first descending below 5 m.
+    traj = out.record.trajectory()
+    heights = -traj[:, 3]
+    low = int(np.argmax(heights < 5.0))
+    assert heights[low:].max() > 7.0
+
+
+def test_pilot_takeover_stops_commanding_at_once():
+    out = fly("pilot_takeover")
+    report("pilot_takeover", out)
+    rec = out.record
+    assert out.result.outcome is Phase.PILOT_OVERRIDE
+    t_pilot = rec.time_of_mode("POSCTL", cause="pilot")
+    assert t_pilot is not None
+    # No mode command from the companion after the pilot's change.
+    assert not [c for c in rec.commands() if c[0] > t_pilot and c[1] in MODE_COMMANDS]
+    # No setpoint with motion later than 0.2 s after the change (MAVSDK re-sends the last one by itself).
+    late_moving = [s for s in rec.setpoints() if s[0] > t_pilot + 0.2 and (abs(s[3]) + abs(s[4]) + abs(s[5])) > 1e-6]
+    assert not late_moving, late_moving[:3]
+    # And the stream stops altogether soon after.
+    assert not [s for s in rec.setpoints() if s[0] > t_pilot + 1.0]
+    assert rec.mode_changes()[-1][1] == "POSCTL"
+
+
+def test_safety_hold_stops_descent_and_resumes_when_clear():
+    checker = ScriptedSafetyChecker(below_height_m=6.0, duration_s=4.0, reason="test obstacle")
+    out = fly("short_calm", safety=checker)
+    report("safety_hold", out)
+    phases = [t.phase for t in out.result.transitions]
+    assert Phase.SAFETY_HOLD in phases
+    assert out.result.outcome is Phase.LANDED
+    assert out.landing_error_m <= 0.05
+    hold = next(t for t in out.result.transitions if t.phase is Phase.SAFETY_HOLD)
+    resume = next(t for t in out.result.transitions if t.t > hold.t)
+    assert resume.phase is Phase.CENTER_DESCEND and resume.t - hold.t >= 4.0
+    # Within 0.5 s of the hold the descent has stopped, and it does not start again until the
+    # resume (true trajectory from the simulator; column 6 is the down velocity).
+    traj = out.record.trajectory()
+    held = traj[(traj[:, 0] > hold.t + 0.5) & (traj[:, 0] < resume.t)]
+    assert held.size and held[:, 6].max() < 0.1
+    assert any("test obstacle" in t for t in out.record.statustexts())

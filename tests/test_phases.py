@@ -1,0 +1,209 @@
+"""Transition logic of the landing state machine, against a kinematic test double of the link
+and a scripted perception pipeline (the real link and camera are exercised in test_landing_sim)."""
+
+import asyncio
+import math
+import time
+
+import numpy as np
+
+from companion.config import LoadedMission
+from companion.errors import LinkError
+from companion.estimation.target import TargetEstimate
+from companion.estimation.vehicle_state import StateHistory
+from companion.geometry import ned_to_geodetic
+from companion.landing.phases import LandingStateMachine, Phase
+from companion.vehicle.mavsdk_link import ControlLoss, Telemetry
+
+REF = (47.397742, 8.545594, 488.0)
+
+
+class FakeLink:
+    """Integrates velocity setpoints into a position; records every command."""
+
+    def __init__(self, start_ned=(0.0, 0.0, -10.0), armed=True, refuse_offboard=False):
+        self.telemetry = Telemetry(flight_mode="HOLD", armed=armed, landed_state="IN_AIR" if armed else "ON_GROUND",
+                                   latitude_deg=REF[0], longitude_deg=REF[1], relative_altitude_m=-start_ned[2],
+                                   absolute_altitude_m=REF[2] - start_ned[2], connected=True, yaw=0.0)
+        self.pos = np.array(start_ned, float)
+        self.history = StateHistory()
+        self.control_loss = None
+        self.refuse_offboard = refuse_offboard
+        self.sent, self.handovers, self.texts = [], [], []
+        self.offboard = False
+        self._t = time.monotonic()
+        self._publish()
+
+    def _publish(self):
+        now = time.monotonic()
+        self.telemetry.position_ned = tuple(self.pos)
+        lat, lon, alt = ned_to_geodetic(self.pos, REF)
+        self.telemetry.latitude_deg, self.telemetry.longitude_deg = lat, lon
+        self.telemetry.absolute_altitude_m, self.telemetry.relative_altitude_m = alt, -self.pos[2]
+        self.telemetry.velocity_ned = (0.0, 0.0, 0.0)
+        self.telemetry.local_t = now
+        self.history.add_position(now, self.pos)
+        self.history.add_attitude(now, 0.0, 0.0, 0.0)
+
+    async def wait_ready(self):
+        return None
+
+    async def start_offboard(self, first):
+        if self.refuse_offboard:
+            raise LinkError("autopilot refused OFFBOARD: DENIED")
+        self.offboard = True
+        self.telemetry.flight_mode = "OFFBOARD"
+
+    async def send(self, sp):
+        if self.control_loss is not None or not self.offboard:
+            return False
+        now = time.monotonic()
+        dt, self._t = now - self._t, now
+        self.pos += np.array([sp.north_m_s, sp.east_m_s, sp.down_m_s]) * min(dt, 0.1)
+        if self.pos[2] >= 0:
+            self.pos[2] = 0.0
+            self.telemetry.landed_state = "ON_GROUND"
+        self._publish()
+        self.sent.append((now, sp))
+        return True
+
+    async def hand_over(self, mode):
+        self.handovers.append(mode)
+        self.offboard = False
+
+    async def release(self):
+        self.offboard = False
+
+    async def disarm(self):
+        self.telemetry.armed = False
+
+    async def status_text(self, text, severity="info"):
+        self.texts.append(text)
+
+
+class ScriptedPipeline:
+    """A pad estimate that the test switches on and off."""
+
+    def __init__(self, pad_ned=(0.0, 0.0, 0.0)):
+        self.pad = np.array(pad_ned, float)
+        self.visible = True
+        self.detections = 0
+        self.error = None
+        self._est = None
+
+    @property
+    def estimate(self):
+        if self.visible:
+            self.detections += 1
+            self._est = TargetEstimate(self.pad.copy(), 0.0, np.eye(3) * 1e-4, time.monotonic(), self.detections)
+        return self._est
+
+
+def mission(demo, **changes) -> LoadedMission:
+    m = demo.mission
+    pad = m.pad.model_copy(update={"latitude_deg": REF[0], "longitude_deg": REF[1], "heading_deg": 0.0})
+    updates = {"pad": pad}
+    for section, values in changes.items():
+        updates[section] = values if isinstance(values, str) else getattr(m, section).model_copy(update=values)
+    return demo.model_copy(update={"mission": m.model_copy(update=updates)})
+
+
+def run(machine):
+    return asyncio.run(asyncio.wait_for(machine.run(), 30.0))
+
+
+def phases(result):
+    return [t.phase for t in result.transitions]
+
+
+def test_a_vehicle_on_the_ground_is_never_commanded(demo_mission):
+    link = FakeLink(armed=False)
+    result = run(LandingStateMachine(mission(demo_mission), link, ScriptedPipeline()))
+    assert result.outcome is Phase.ABORTED and not link.offboard and not link.sent and not link.handovers
+
+
+def test_refused_offboard_aborts_without_commands(demo_mission):
+    link = FakeLink(refuse_offboard=True)
+    result = run(LandingStateMachine(mission(demo_mission), link, ScriptedPipeline()))
+    assert result.outcome is Phase.ABORTED and "refused OFFBOARD" in result.reason and not link.sent
+
+
+def test_pad_seen_throughout_lands(demo_mission):
+    link = FakeLink(start_ned=(0.0, 0.0, -5.0))
+    m = mission(demo_mission, approach={"altitude_m": 5.0}, descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    result = run(LandingStateMachine(m, link, ScriptedPipeline()))
+    assert result.outcome is Phase.LANDED
+    assert phases(result)[:4] == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.ALIGN_YAW, Phase.CENTER_DESCEND]
+    assert not link.telemetry.armed
+    assert any(t.startswith("PL landed") for t in link.texts)
+
+
+def test_target_lost_retries_then_falls_back(demo_mission):
+    link = FakeLink(start_ned=(0.0, 0.0, -5.0))
+    pipe = ScriptedPipeline()
+    m = mission(demo_mission, approach={"altitude_m": 5.0}, retry={"max_retries": 1, "climb_to_height_m": 5.5},
+                descent={"target_lost_timeout_s": 0.3}, acquisition={"timeout_s": 0.5}, fallback="rtl")
+    machine = LandingStateMachine(m, link, pipe)
+
+    def on_transition(phase, reason):
+        if phase is Phase.CENTER_DESCEND:
+            pipe.visible = False  # lost as soon as the descent starts, every time
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    seq = phases(result)
+    assert seq.count(Phase.RETRY_CLIMB) == 1
+    assert seq[-1] is Phase.FALLBACK and result.retries == 1
+    assert link.handovers == ["RETURN_TO_LAUNCH"]
+
+
+def test_pilot_takeover_ends_commanding(demo_mission):
+    link = FakeLink(start_ned=(0.0, 0.0, -5.0))
+    m = mission(demo_mission, approach={"altitude_m": 5.0})
+    machine = LandingStateMachine(m, link, ScriptedPipeline())
+
+    def on_transition(phase, reason):
+        if phase is Phase.CENTER_DESCEND:
+            link.control_loss = ControlLoss(time.monotonic(), "POSCTL", "pilot")
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert result.outcome is Phase.PILOT_OVERRIDE
+    assert not link.handovers
+    loss_t = link.control_loss.t
+    assert not [s for t, s in link.sent if t > loss_t]
+
+
+def test_internal_failure_hands_the_vehicle_to_the_fallback(demo_mission):
+    link = FakeLink(start_ned=(0.0, 0.0, -5.0))
+    pipe = ScriptedPipeline()
+    m = mission(demo_mission, approach={"altitude_m": 5.0}, fallback="hold")
+    machine = LandingStateMachine(m, link, pipe)
+
+    def on_transition(phase, reason):
+        if phase is Phase.ALIGN_YAW:
+            pipe.error = RuntimeError("camera unplugged")
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert result.outcome is Phase.FALLBACK and "camera unplugged" in result.reason
+    assert link.handovers == ["HOLD"]
+
+
+def test_pad_position_not_reached_in_time_falls_back(demo_mission):
+    link = FakeLink(start_ned=(-400.0, 0.0, -5.0))
+    m = mission(demo_mission, approach={"altitude_m": 5.0, "timeout_s": 0.5})
+    result = run(LandingStateMachine(m, link, ScriptedPipeline()))
+    assert result.outcome is Phase.FALLBACK and "not reached" in result.reason
+    assert link.handovers == ["LAND"]
+
+
+def test_pad_never_found_falls_back_after_the_search(demo_mission):
+    link = FakeLink(start_ned=(0.0, 0.0, -5.0))
+    pipe = ScriptedPipeline()
+    pipe.visible = False
+    m = mission(demo_mission, approach={"altitude_m": 5.0}, acquisition={"timeout_s": 1.0})
+    result = run(LandingStateMachine(m, link, pipe))
+    assert phases(result) == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.FALLBACK]
+    assert "not found" in result.reason
+    assert math.isclose(link.sent[-1][1].down_m_s, 0.0, abs_tol=1e-9)
