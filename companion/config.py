@@ -166,9 +166,11 @@ class DescentConfig(Strict):
     # Horizontal speed limit = clamp(height * gain, min, max) near the pad.
     max_horizontal_speed_m_s: PositiveFloat = 2.5
     target_lost_timeout_s: PositiveFloat = 1.5
-    # Below this height the pad may leave the view (camera offset, tilt): losing it there while
-    # centred commits to the final descent on the last estimate instead of climbing away.
-    blind_commit_height_m: PositiveFloat = 1.0
+    # Below this height the pad may leave the view (camera offset, tilt). The pad does not move
+    # in the local frame, so there the last estimate stays usable for this long before the
+    # pad counts as lost.
+    blind_below_height_m: PositiveFloat = 1.0
+    blind_estimate_max_age_s: PositiveFloat = 3.0
     # The estimate must have been updated this recently to descend at all.
     max_estimate_age_s: PositiveFloat = 0.5
     timeout_s: PositiveFloat = 120.0

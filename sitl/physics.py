@@ -107,7 +107,7 @@ class Multicopter:
         n = np.linalg.norm(ah)
         if n > af.max_horizontal_accel_m_s2:
             acc[:2] = ah * af.max_horizontal_accel_m_s2 / n
-        acc[2] = float(np.clip(acc[2], -af.max_vertical_accel_m_s2, af.max_vertical_accel_m_s2))
+        acc[2] = float(np.clip(acc[2], -af.max_up_accel_m_s2, af.max_down_accel_m_s2))
         self.accel_cmd = acc
         drag = af.drag_per_s * (wind - s.vel)
         total = acc + drag

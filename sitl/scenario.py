@@ -110,7 +110,9 @@ class Airframe(Strict):
     velocity_gain_per_s: PositiveFloat = 3.0
     velocity_integral_per_s2: NonNegFloat = 1.5
     max_horizontal_accel_m_s2: PositiveFloat = 4.0
-    max_vertical_accel_m_s2: PositiveFloat = 3.0
+    # PX4 MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX: braking a descent is an upward acceleration.
+    max_up_accel_m_s2: PositiveFloat = 4.0
+    max_down_accel_m_s2: PositiveFloat = 3.0
     max_horizontal_speed_m_s: PositiveFloat = 10.0
     max_yaw_rate_deg_s: PositiveFloat = 60.0
     # Air drag per unit relative air speed (1/s): how hard wind pushes the vehicle.

@@ -106,3 +106,21 @@ def test_safety_hold_stops_descent_and_resumes_when_clear():
     held = traj[(traj[:, 0] > hold.t + 0.5) & (traj[:, 0] < resume.t)]
     assert held.size and held[:, 6].max() < 0.1
     assert any("test obstacle" in t for t in out.record.statustexts())
+
+
+def test_sim_command_prints_phases_and_json_summary():
+    import json
+    import subprocess
+    import sys
+
+    from .conftest import REPO
+
+    proc = subprocess.run([sys.executable, "-m", "companion", "sim", "--mission", "missions/demo.yaml",
+                           "--scenario", "short_calm", "--json"], capture_output=True, text=True, timeout=180, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout)
+    assert summary["outcome"] == "landed" and summary["landing_error_m"] <= 0.05
+    assert summary["phases"][-1] == "landed"
+    # Phases were printed as they happened (on stderr with --json, so stdout stays parseable).
+    for phase in ("gps_return", "center_descend", "touchdown", "landed"):
+        assert f"] {phase}" in proc.stderr

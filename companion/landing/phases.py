@@ -39,7 +39,7 @@ LINK_LOST_TIMEOUT_S = 3.0
 TELEMETRY_STALE_S = 1.0
 SEARCH_REACHED_M = 1.0
 RETRY_REACHED_M = 0.5
-MAX_HEIGHT_FOR_DETECTION_M = 60.0
+TOUCHDOWN_NO_PAUSE_BELOW_M = 0.15
 
 
 class Phase(enum.Enum):
@@ -389,15 +389,10 @@ class LandingStateMachine:
 
     async def run_state_center_descend(self) -> None:
         d = self.m.descent
-        est = self.fresh_estimate(d.target_lost_timeout_s)
         height = self.height_above_pad()
+        blind = height < d.blind_below_height_m
+        est = self.fresh_estimate(d.blind_estimate_max_age_s if blind else d.target_lost_timeout_s)
         if est is None:
-            last = self.pipeline.estimate
-            error = float(np.linalg.norm(last.position_ned[:2] - self.position()[:2])) if last is not None else math.inf
-            if height < d.blind_commit_height_m and error < 2 * self.centering.cone_radius(height):
-                await self.switch_to_touchdown(f"pad out of view at {height:.2f} m, {error * 100:.0f} cm off: "
-                                               "final descent on the last estimate")
-                return
             await self.switch_to_retry_climb(f"pad lost for > {d.target_lost_timeout_s} s at {height:.1f} m")
             return
         verdict = self.safety.assess(self.now(), height)
@@ -411,7 +406,7 @@ class LandingStateMachine:
         vel_h = self.centering.horizontal(self.now(), error, height)
         centred = self.centering.inside_cone(error, height)
         certain = est.horizontal_sigma_m < self.centering.cone_radius(height)
-        recent = est.age(self.now()) < d.max_estimate_age_s
+        recent = blind or est.age(self.now()) < d.max_estimate_age_s
         if height < self.m.touchdown.commit_height_m and centred:
             # Commit only if, drifting as it is now, the vehicle would still touch down centred:
             # gusts move it during the last half metre too.
@@ -469,10 +464,14 @@ class LandingStateMachine:
             return
         est = self.pipeline.estimate
         pos = self.position()
-        vel_h = np.zeros(2)
-        if est is not None:
-            vel_h = self.centering.horizontal(self.now(), est.position_ned[:2] - pos[:2], self.height_above_pad())
-        await self.send(np.array([vel_h[0], vel_h[1], self.m.touchdown.speed_m_s]), self.pad_heading_deg())
+        height = self.height_above_pad()
+        error = est.position_ned[:2] - pos[:2]
+        vel_h = self.centering.horizontal(self.now(), error, height)
+        # A gust that pushes the vehicle well off the pad pauses the final descent until it is
+        # back (below the pause height the legs are all but down: finish).
+        pause = height > TOUCHDOWN_NO_PAUSE_BELOW_M and not self.centering.inside_cone(error / 2, height)
+        vz = 0.0 if pause else self.m.touchdown.speed_m_s
+        await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
 
     # ------------------------------------------------------------------ main loop
 
