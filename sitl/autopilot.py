@@ -38,7 +38,8 @@ HOLD_MAX_SPEED_M_S = 3.0
 RTL_SPEED_M_S = 5.0
 ARM_FORCE_MAGIC = 21196
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python 3.11 lacks the name
-LOOP_STALL_S = 0.03  # a loop iteration later than this is logged: the host was too busy
+# A loop iteration this much later than its 5 ms period is logged: the host did not run us.
+LOOP_STALL_S = 0.012
 
 # PX4 custom modes: (main_mode, sub_mode)
 PX4_MODES = {
@@ -467,7 +468,7 @@ class FakeAutopilot:
         while not should_stop():
             now = self._now()
             if now - last_loop > LOOP_STALL_S:
-                self.record["loop_stalls"].append((now, now - last_loop))
+                self.record["loop_stalls"].append((now, now - last_loop - PHYSICS_DT_S))
             last_loop = now
             while (msg := self.conn.recv_match(blocking=False)) is not None:
                 self._handle(msg)
