@@ -10,6 +10,9 @@ import numpy as np
 from .config import CameraConfig
 
 
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-6)
+
+
 @dataclass
 class CameraModel:
     matrix: np.ndarray  # 3x3
@@ -38,7 +41,9 @@ class CameraModel:
     def undistort_points(self, pixels: np.ndarray) -> np.ndarray:
         """Distorted pixel coordinates (N, 2) -> ideal pinhole pixel coordinates (N, 2)."""
         pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
-        return cv2.undistortPoints(pts, self.matrix, self.distortion, P=self.matrix).reshape(-1, 2)
+        # The default 5 iterations leave pixel-size errors near the corners of a strong lens.
+        return cv2.undistortPoints(pts, self.matrix, self.distortion, None, None, self.matrix,
+                                   UNDISTORT_CRITERIA).reshape(-1, 2)
 
     def undistort_image(self, image: np.ndarray) -> np.ndarray:
         # Precomputed maps: remap costs a third of cv2.undistort per frame.

@@ -73,7 +73,7 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str) -> No
         link = MavsdkLink(url, loaded.mission.link)
         try:
             await link.connect()
-            return await fly_landing(loaded, link, VideoCaptureSource(camera_spec), on_transition=PhasePrinter(sys.stdout))
+            return await fly_landing(loaded, link, VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s), on_transition=PhasePrinter(sys.stdout))
         finally:
             await link.close()
 
@@ -124,6 +124,157 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
         click.echo(f"duration: {summary['duration_s']} s, retries: {summary['retries']}, "
                    f"longest setpoint gap in offboard: {summary['autopilot']['max_setpoint_gap_s'] * 1000:.0f} ms")
     sys.exit(0 if outcome.result is not None and outcome.result.landed else 1)
+
+
+@main.command()
+@click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True,
+              type=click.Path(dir_okay=False), help="mission YAML (pad and camera)")
+@click.option("--seed", default=0, show_default=True, help="random seed of the rendered views")
+def ranging(mission_path: str, seed: int) -> None:
+    """Print height above the pad by similar triangles and by PnP against simulated truth."""
+    from sitl.ranging_study import format_table, ranging_table
+
+    try:
+        loaded = load_mission(mission_path)
+    except CompanionError as exc:
+        _fail(exc)
+    rows = ranging_table(loaded, seed=seed)
+    click.echo(f"height above pad, {loaded.mission.pad.aruco.size_m} m ArUco pad, camera {loaded.camera.image_size[0]}x"
+               f"{loaded.camera.image_size[1]} (median of the views in which the pad was found)")
+    click.echo(format_table(rows))
+
+
+def _board_spec(board: str, squares: str, square_mm: float, marker_mm: float, dictionary: str):
+    from .calibration import BoardSpec
+
+    try:
+        sx, sy = (int(v) for v in squares.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected COLSxROWS such as 7x5, got {squares!r}", param_hint="--squares") from None
+    if board == "charuco" and not 0 < marker_mm < square_mm:
+        raise click.BadParameter(f"marker size {marker_mm} mm must be between 0 and the square size {square_mm} mm",
+                                 param_hint="--marker-mm")
+    return BoardSpec(board, sx, sy, square_mm / 1000.0, marker_mm / 1000.0, dictionary)
+
+
+BOARD_OPTIONS = [
+    click.option("--board", type=click.Choice(["charuco", "checkerboard"]), default="charuco", show_default=True),
+    click.option("--squares", default="7x5", show_default=True, help="squares across x down"),
+    click.option("--square-mm", type=float, default=30.0, show_default=True),
+    click.option("--marker-mm", type=float, default=22.0, show_default=True, help="ChArUco marker side"),
+    click.option("--dictionary", default="DICT_4X4_50", show_default=True),
+]
+
+
+def board_options(f):
+    for opt in reversed(BOARD_OPTIONS):
+        f = opt(f)
+    return f
+
+
+@main.command()
+@click.option("--images", "images_dir", type=click.Path(file_okay=False), help="folder of calibration images")
+@click.option("--camera", "camera_spec", default=None, help="or a live camera (VideoCapture source)")
+@click.option("--views", default=25, show_default=True, help="live camera: views to collect")
+@board_options
+@click.option("--model", type=click.Choice(["simple", "standard", "full"]), default="standard", show_default=True,
+              help="distortion: simple = k1, k2; standard = k1, k2, p1, p2, k3; full = rational")
+@click.option("--max-rms", type=float, default=1.0, show_default=True, help="refuse a calibration worse than this (px)")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="camera YAML to write")
+def calibrate(images_dir, camera_spec, views, board, squares, square_mm, marker_mm, dictionary, model, max_rms, out_path):
+    """Calibrate a camera from board views and write its camera file."""
+    from pathlib import Path
+
+    from .calibration import calibrate_views, check_and_write, load_images
+
+    spec = _board_spec(board, squares, square_mm, marker_mm, dictionary)
+    try:
+        if images_dir:
+            images, names = load_images(Path(images_dir))
+        elif camera_spec is not None:
+            images, names = _collect_live_views(camera_spec, spec, views), None
+        else:
+            raise click.UsageError("give --images DIR or --camera SOURCE")
+        cal = calibrate_views(images, spec, model, names)
+        check_and_write(cal, Path(out_path), max_rms)
+    except CompanionError as exc:
+        _fail(exc)
+    k = cal.camera_matrix
+    click.echo(f"{cal.views_used}/{cal.views_total} views, RMS reprojection error {cal.rms_px:.3f} px, "
+               f"board seen over {cal.coverage_fraction * 100:.0f} % of the image")
+    if cal.coverage_fraction < 0.5:
+        click.echo("warning: the board covered under half of the image; the distortion near the edges is guessed. "
+                   "Add views with the board near the corners.", err=True)
+    click.echo(f"fx {k[0, 0]:.2f}  fy {k[1, 1]:.2f}  cx {k[0, 2]:.2f}  cy {k[1, 2]:.2f}  distortion "
+               + " ".join(f"{v:+.5f}" for v in cal.distortion))
+    click.echo(f"wrote {out_path}")
+
+
+def _collect_live_views(camera_spec: str, spec, views: int, interval_s: float = 0.7, timeout_s: float = 180.0):
+    import cv2
+
+    from .calibration import BoardFinder
+    from .sensors.frames import VideoCaptureSource
+
+    finder = BoardFinder(spec)
+    src = VideoCaptureSource(camera_spec)
+    src.start()
+    kept, seq, last, t0 = [], 0, 0.0, time.monotonic()
+    try:
+        while len(kept) < views and time.monotonic() - t0 < timeout_s:
+            frame = src._wait_newer(seq, 1.0)
+            if frame is None:
+                continue
+            seq = frame.seq
+            if frame.timestamp - last < interval_s:
+                continue
+            gray = cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY)
+            if finder.find(gray) is not None:
+                kept.append(gray)
+                last = frame.timestamp
+                click.echo(f"view {len(kept)}/{views}: move the board to a new place and angle", err=True)
+    finally:
+        src.stop()
+    return kept
+
+
+@main.command("make-board")
+@board_options
+@click.option("--out", "out_stem", default="calibration-board", show_default=True, help="output path without suffix")
+def make_board(board, squares, square_mm, marker_mm, dictionary, out_stem):
+    """Write a printable calibration board (PNG and PDF, true scale)."""
+    from pathlib import Path
+
+    from .printing import write_sheet
+
+    spec = _board_spec(board, squares, square_mm, marker_mm, dictionary)
+    img = spec.draw(px_per_m=300 / 0.0254)
+    caption = (f"{board} {spec.squares_x}x{spec.squares_y}, squares {square_mm:g} mm"
+               + (f", markers {marker_mm:g} mm, {dictionary}" if board == "charuco" else ""))
+    for p in write_sheet(img, spec.size_m, Path(out_stem), caption):
+        click.echo(f"wrote {p}")
+
+
+@main.command("make-pad")
+@click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True, type=click.Path(dir_okay=False))
+@click.option("--out", "out_stem", default="pad", show_default=True, help="output path without suffix")
+def make_pad(mission_path, out_stem):
+    """Write the mission's pad as a printable sheet (PNG and PDF, true scale)."""
+    from pathlib import Path
+
+    from .pads import ArucoPadGeometry
+    from .printing import write_sheet
+
+    try:
+        loaded = load_mission(mission_path)
+    except CompanionError as exc:
+        _fail(exc)
+    pad = ArucoPadGeometry.from_config(loaded.mission.pad.aruco)
+    img = pad.draw(px_per_m=150 / 0.0254)
+    markers = ", ".join(f"id {m.id}: {m.size_m * 1000:.0f} mm at ({m.x_m * 1000:+.0f}, {m.y_m * 1000:+.0f}) mm" for m in pad.markers)
+    caption = f"ArUco pad {pad.size_m * 1000:.0f} mm, {pad.dictionary_name}; top edge = pad heading; {markers}"
+    for p in write_sheet(img, (pad.size_m, pad.size_m), Path(out_stem), caption):
+        click.echo(f"wrote {p}")
 
 
 if __name__ == "__main__":

@@ -194,6 +194,18 @@ class SafetyConfig(Strict):
     clear_for_s: PositiveFloat = 3.0
 
 
+class EstimationConfig(Strict):
+    # Apply each vision measurement with the vehicle's pose at the frame's capture time (as
+    # PX4's vision target estimator and ArduPilot's PLND_LAG do). Off only for comparison.
+    latency_compensation: bool = True
+    # For cameras that give no capture time (OpenCV VideoCapture): exposure-to-arrival delay.
+    camera_latency_s: Annotated[float, Field(ge=0, le=1.0)] = 0.0
+    # How fast the pad's own velocity may change (a pad on a vehicle), m/s^2, 1-sigma.
+    target_acceleration_m_s2: NonNegFloat = 0.3
+    # Height above the pad: best available source, or one forced.
+    height_source: Literal["auto", "pnp", "similar_triangles", "rangefinder"] = "auto"
+
+
 class LinkConfig(Strict):
     setpoint_rate_hz: Annotated[float, Field(ge=20, le=100)] = 25.0
     # Asked of the autopilot so that a pilot's mode change is seen within ~0.1 s.
@@ -214,6 +226,7 @@ class Mission(Strict):
     retry: RetryConfig = RetryConfig()
     safety: SafetyConfig = SafetyConfig()
     fallback: Literal["land", "hold", "rtl"] = "land"
+    estimation: EstimationConfig = EstimationConfig()
     link: LinkConfig = LinkConfig()
 
 

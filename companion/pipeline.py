@@ -14,7 +14,8 @@ import time
 
 import numpy as np
 
-from .config import CameraMount
+from .config import CameraMount, EstimationConfig
+from .estimation.ranging import HeightChoice, camera_height_similar_triangles, choose_height
 from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
@@ -27,12 +28,16 @@ FRAME_WAIT_S = 0.5
 
 
 class PerceptionPipeline:
-    def __init__(self, frames: FrameSource, detector: PadDetector, history: StateHistory, mount: CameraMount):
+    def __init__(self, frames: FrameSource, detector: PadDetector, history: StateHistory, mount: CameraMount,
+                 estimation: EstimationConfig | None = None, camera=None, rangefinder=None):
+        """camera: the CameraModel (for similar-triangles ranging); rangefinder: a callable
+        returning (time, distance_m) of the latest downward rangefinder reading, or None."""
         self.frames = frames
         self.detector = detector
         self.history = history
         self.mount = mount
-        self.estimator = TargetEstimator()
+        self.cfg = estimation or EstimationConfig()
+        self.estimator = TargetEstimator(self.cfg.target_acceleration_m_s2)
         self.last_frame_t = -math.inf
         self.last_observation: PadObservation | None = None
         self.last_measurement: PadMeasurement | None = None
@@ -42,11 +47,16 @@ class PerceptionPipeline:
         self._task: asyncio.Task | None = None
         self._r_bc = camera_rotation_in_body(mount.yaw_deg)
         self._lock = threading.Lock()  # detection thread writes, control loop reads
+        self.camera = camera
+        self.rangefinder = rangefinder
+        self.last_height: HeightChoice | None = None
+        self.height_sources: dict[str, int] = {}
 
     @property
     def estimate(self) -> TargetEstimate | None:
+        """The target estimate predicted to now."""
         with self._lock:
-            return self.estimator.estimate()
+            return self.estimator.estimate(time.monotonic())
 
     def start(self) -> None:
         self.frames.start()
@@ -73,13 +83,37 @@ class PerceptionPipeline:
         self.frames_processed += 1
         if obs is None or pose is None:
             return obs
-        m = measurement_from_observation(obs, pose, self.mount)
+        m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose)
         with self._lock:
             self.last_observation = obs
             self.last_measurement = m
             self.detections += 1
             self.estimator.add(m)
         return obs
+
+    def _with_chosen_height(self, m: PadMeasurement, obs: PadObservation, pose) -> PadMeasurement:
+        """Replace the measurement's height by the best source (PnP, similar triangles, rangefinder)."""
+        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
+        down_cam = (r_nb @ self._r_bc).T @ np.array([0.0, 0.0, 1.0])
+        offset_down = float((r_nb @ np.asarray(self.mount.offset_frd_m))[2])
+        similar = None
+        if self.camera is not None:
+            cam_h = camera_height_similar_triangles(self.camera, obs.object_points, obs.image_points, down_cam)
+            similar = None if cam_h is None else cam_h + offset_down
+        rf = None
+        if self.rangefinder is not None:
+            reading = self.rangefinder()
+            if reading is not None and abs(reading[0] - m.t) < 0.3:
+                rf = reading[1]
+        tilt = math.acos(max(-1.0, min(1.0, r_nb[2, 2])))
+        choice = choose_height(m.height_above_pad_m, similar, len(obs.features_seen), rf, tilt, self.cfg.height_source)
+        if self.last_height is None or choice.source != self.last_height.source:
+            log.info("height above pad from %s (%.2f m)", choice.source, choice.height_m)
+        self.last_height = choice
+        self.height_sources[choice.source] = self.height_sources.get(choice.source, 0) + 1
+        pad = m.pad_ned.copy()
+        pad[2] = pose.position_ned[2] + choice.height_m
+        return PadMeasurement(m.t, pad, m.pad_heading, choice.height_m, m.sigma_m)
 
     async def _run(self) -> None:
         seq = 0
@@ -90,7 +124,10 @@ class PerceptionPipeline:
                     continue  # a stalled camera shows as an old last_frame_t
                 seq = frame.seq
                 self.last_frame_t = frame.timestamp
-                await asyncio.to_thread(self.process, frame.image, frame.timestamp)
+                # Without latency compensation the frame is taken to show the world as it is
+                # on arrival: the comparison case of the estimation tests.
+                stamp = frame.timestamp if self.cfg.latency_compensation else frame.arrival
+                await asyncio.to_thread(self.process, frame.image, stamp)
         except asyncio.CancelledError:
             raise
         except BaseException as exc:

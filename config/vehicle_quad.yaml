@@ -1,7 +1,7 @@
 # A 450-class quadcopter with a downward camera 10 cm ahead of the centre.
 name: quad-450
 camera_mount:
-  offset_frd_m: [0.10, 0.0, 0.05]
+  offset_frd_m: [0.10, 0.0, -0.05]
   yaw_deg: 0
 max_horizontal_speed_m_s: 5.0
 max_climb_speed_m_s: 2.0

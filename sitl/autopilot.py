@@ -84,7 +84,8 @@ class FakeAutopilot:
         rng = np.random.default_rng(scenario.seed)
         self.rng = rng
         self.home_ref = (scenario.home.latitude_deg, scenario.home.longitude_deg, scenario.home.altitude_amsl_m)
-        self.pad_ned = np.array([pad_ned[0], pad_ned[1], 0.0])
+        self.pad_ned0 = np.array([pad_ned[0], pad_ned[1], 0.0])
+        self.pad_velocity = np.array([scenario.pad.velocity_north_m_s, scenario.pad.velocity_east_m_s, 0.0])
         self.pad_heading = pad_heading_rad
         truth = VehicleTruth(pos=np.array(start_ned, float), yaw=start_yaw_rad, on_ground=start_ned[2] >= 0)
         self.vehicle = Multicopter(scenario.airframe, truth)
@@ -110,7 +111,7 @@ class FakeAutopilot:
         self.fired_pilot_actions: set[int] = set()
         self.last_traj = 0.0
         self.record = {
-            "scenario": scenario.name, "pad_ned": self.pad_ned[:2].tolist(), "pad_heading_rad": pad_heading_rad,
+            "scenario": scenario.name, "pad_ned": self.pad_ned0[:2].tolist(), "pad_velocity": self.pad_velocity[:2].tolist(), "pad_heading_rad": pad_heading_rad,
             "setpoints": [], "modes": [], "commands": [], "trajectory": [], "statustext": [],
             "events": [], "touchdown": None, "companion_heartbeats": 0, "loop_stalls": [], "disarmed_t": None,
         }
@@ -146,6 +147,9 @@ class FakeAutopilot:
             return data
 
         conn.recv = recv
+
+    def pad_position(self, t: float) -> np.ndarray:
+        return self.pad_ned0 + self.pad_velocity * (t - self.boot)
 
     def _now(self) -> float:
         return time.monotonic()
@@ -349,7 +353,7 @@ class FakeAutopilot:
         self.vel_sp = vel_sp
         self.vehicle.step(dt, vel_sp, yaw_sp, yaw_rate_sp, self.wind_now, self._vel_est(), self.armed)
         if s.on_ground and not was_on_ground:
-            err = s.pos[:2] - self.pad_ned[:2]
+            err = s.pos[:2] - self.pad_position(now)[:2]
             self.record["touchdown"] = {
                 "t": now, "north_m": float(s.pos[0]), "east_m": float(s.pos[1]),
                 "error_north_m": float(err[0]), "error_east_m": float(err[1]),
@@ -453,7 +457,7 @@ class FakeAutopilot:
         if self.truth_out is not None:
             with self.truth_out.get_lock():
                 self.truth_out[:] = [now, *s.pos, *s.vel, s.roll, s.pitch, s.yaw, float(s.on_ground), float(self.armed),
-                                     *self.pad_ned[:2], self.pad_heading]
+                                     *self.pad_position(now)[:2], self.pad_heading]
         if now - self.last_traj >= TRAJECTORY_PERIOD_S:
             self.last_traj = now
             self.record["trajectory"].append(

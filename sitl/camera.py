@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 
 import cv2
 import numpy as np
@@ -43,6 +44,9 @@ class SimulatedCamera(FrameSource):
             if cfg.noise_sigma > 0 else []
         self._period = 1.0 / cfg.fps
         self._next = time.monotonic()
+        self._rng = np.random.default_rng(seed + 2)
+        self._in_flight: deque = deque()  # (deliver_at, image, capture_time)
+        self._last_delivery = 0.0
         self._t0 = None
         self._blackout_until: dict[int, float] = {}
         self.frames_rendered = 0
@@ -56,10 +60,25 @@ class SimulatedCamera(FrameSource):
         return False
 
     def _capture(self):
-        delay = self._next - time.monotonic()
-        if delay > 0:
-            time.sleep(delay)
-        self._next = max(self._next + self._period, time.monotonic())
+        """Renders a frame at each capture tick, and hands frames out once their latency has passed."""
+        while True:
+            now = time.monotonic()
+            if self._in_flight and self._in_flight[0][0] <= now:
+                _deliver_at, img, stamp = self._in_flight.popleft()
+                return img, stamp
+            if now >= self._next:
+                self._next = max(self._next + self._period, now)
+                img, stamp = self._render_now()
+                delay = self.cfg.latency_s + self._rng.uniform(-self.cfg.jitter_s, self.cfg.jitter_s)
+                # a camera delivers in order, however its delay varies
+                deliver_at = max(stamp + max(delay, 0.0), self._last_delivery)
+                self._last_delivery = deliver_at
+                self._in_flight.append((deliver_at, img, stamp))
+                continue
+            wake = self._next if not self._in_flight else min(self._next, self._in_flight[0][0])
+            time.sleep(max(0.0, wake - time.monotonic()))
+
+    def _render_now(self):
         truth = self.vehicle.truth()
         stamp = time.monotonic()
         if self._t0 is None:
@@ -68,7 +87,7 @@ class SimulatedCamera(FrameSource):
         if self._blacked_out(stamp, -truth.pos[2]):
             img = np.full((self.renderer.camera.height, self.renderer.camera.width, 3), 3, np.uint8)
         else:
-            img = self.renderer.render(pose)
+            img = self.renderer.render(pose, truth.pad_ned)
         img = self._impair(img, stamp - self._t0)
         self.frames_rendered += 1
         return img, stamp

@@ -34,6 +34,7 @@ class TruthSample:
     yaw: float
     on_ground: bool
     armed: bool
+    pad_ned: np.ndarray
 
 
 def _autopilot_main(scenario_json: str, pad_ned, pad_heading, start_ned, start_yaw, truth, pipe) -> None:
@@ -107,7 +108,8 @@ class SimulatedVehicle:
     def truth(self) -> TruthSample:
         with self._truth.get_lock():
             v = list(self._truth[:])
-        return TruthSample(v[0], np.array(v[1:4]), np.array(v[4:7]), v[7], v[8], v[9], v[10] > 0.5, v[11] > 0.5)
+        return TruthSample(v[0], np.array(v[1:4]), np.array(v[4:7]), v[7], v[8], v[9], v[10] > 0.5, v[11] > 0.5,
+                           np.array([v[12], v[13], 0.0]))
 
     def pilot_set_mode(self, mode: str) -> None:
         """Act as the pilot: switch the flight mode from the 'RC' side."""

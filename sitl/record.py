@@ -66,6 +66,9 @@ class FlightRecord:
         return [(t - d, t) for t, d in self.raw.get("loop_stalls", [])]
 
     def max_setpoint_gap_in_offboard(self, until: float | None = None, excuse_host_stalls: bool = False) -> float:
+        return self.worst_setpoint_gap(until, excuse_host_stalls)[2]
+
+    def worst_setpoint_gap(self, until: float | None = None, excuse_host_stalls: bool = False) -> tuple[float, float, float]:
         """Longest gap between consecutive setpoints received while in OFFBOARD (seconds).
 
         With excuse_host_stalls, time during which the simulator itself was frozen (the whole
@@ -75,14 +78,15 @@ class FlightRecord:
         """
         times = np.array([s[0] for s in self.setpoints()])
         stalls = self.host_stalls() if excuse_host_stalls else []
-        worst = 0.0
+        worst = (0.0, 0.0, 0.0)
         for start, end in self.offboard_intervals():
             end = min(end, until) if until is not None else end
             inside = times[(times >= start) & (times <= end)]
             edges = np.concatenate([[start], inside, [end]])
             for a, b in zip(edges[:-1], edges[1:]):
                 frozen = sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in stalls)
-                worst = max(worst, float(b - a - frozen))
+                if b - a - frozen > worst[2]:
+                    worst = (float(a), float(b), float(b - a - frozen))
         return worst
 
     def trajectory(self) -> np.ndarray:

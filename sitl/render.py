@@ -48,24 +48,49 @@ def _ground_texture(rng: np.random.Generator) -> np.ndarray:
     return np.clip(bgr, 0, 255).astype(np.uint8)
 
 
+class LensDistortion:
+    """Applies a camera's distortion to an ideal pinhole image (precomputed remap)."""
+
+    def __init__(self, camera: CameraModel):
+        u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
+        # For each distorted output pixel, where it falls in the ideal pinhole image.
+        ideal = camera.undistort_points(np.stack([u.ravel(), v.ravel()], axis=1))
+        self._map_x = ideal[:, 0].reshape(camera.height, camera.width).astype(np.float32)
+        self._map_y = ideal[:, 1].reshape(camera.height, camera.width).astype(np.float32)
+        self.active = bool(np.any(camera.distortion != 0))
+
+    def apply(self, img: np.ndarray) -> np.ndarray:
+        if not self.active:
+            return img
+        return cv2.remap(img, self._map_x, self._map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+
+def render_planar_target(camera: CameraModel, lens: LensDistortion, texture: np.ndarray, px_per_m: float,
+                         rvec, tvec, background: int = 128) -> np.ndarray:
+    """A flat printed target (texture, top-left at its origin, x right, y down) at pose (rvec, tvec)
+    in the camera frame, as the camera sees it: the view a calibration session records."""
+    r, _ = cv2.Rodrigues(np.asarray(rvec, float))
+    plane_from_tex = np.diag([1 / px_per_m, 1 / px_per_m, 1.0])
+    h = camera.matrix @ np.column_stack([r[:, 0], r[:, 1], np.asarray(tvec, float).ravel()]) @ plane_from_tex
+    img = cv2.warpPerspective(texture, h, (camera.width, camera.height), flags=cv2.INTER_LINEAR,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=background)
+    return lens.apply(img)
+
+
 class SceneRenderer:
     def __init__(self, camera: CameraModel, pad: ArucoPadGeometry, pad_ned, pad_heading_rad: float, seed: int = 0):
         self.camera = camera
         self.pad = pad
         self.pad_ned = np.array([pad_ned[0], pad_ned[1], 0.0])
         self.pad_heading = pad_heading_rad
+        self.ground_origin = self.pad_ned.copy()  # the ground stays put if the pad moves
         self.size = (camera.width, camera.height)
         gray = pad.draw(PAD_TEXTURE_PX_PER_M)
         self.pad_levels = [cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)]
         while self.pad_levels[-1].shape[0] > 32:
             self.pad_levels.append(cv2.pyrDown(self.pad_levels[-1]))
         self.ground = _ground_texture(np.random.default_rng(seed))
-        # For each distorted output pixel, where it falls in the ideal pinhole image.
-        u, v = np.meshgrid(np.arange(camera.width, dtype=np.float64), np.arange(camera.height, dtype=np.float64))
-        ideal = camera.undistort_points(np.stack([u.ravel(), v.ravel()], axis=1))
-        self._map_x = ideal[:, 0].reshape(camera.height, camera.width).astype(np.float32)
-        self._map_y = ideal[:, 1].reshape(camera.height, camera.width).astype(np.float32)
-        self._distorted = bool(np.any(camera.distortion != 0))
+        self.lens = LensDistortion(camera)
 
     def _plane_homography(self, pose: CameraPose, origin_ned, ex, ey, plane_from_tex: np.ndarray) -> np.ndarray:
         """Homography from texture pixels to ideal image pixels for a plane origin + x*ex + y*ey."""
@@ -73,17 +98,19 @@ class SceneRenderer:
         cols = np.column_stack([r @ ex, r @ ey, r @ (np.asarray(origin_ned) - c)])
         return self.camera.matrix @ cols @ plane_from_tex
 
-    def render(self, pose: CameraPose) -> np.ndarray:
+    def render(self, pose: CameraPose, pad_ned=None) -> np.ndarray:
+        """The view from `pose`; pad_ned: where the pad is now, if it moves."""
         w, h = self.size
+        pad_ned = self.pad_ned if pad_ned is None else np.array([pad_ned[0], pad_ned[1], 0.0])
         # ground: texture pixel (u, v) -> north = (v - half) / k... with +north up in the texture
         k = GROUND_PX_PER_M
         half = GROUND_HALF_SIZE_M
         ground_from_tex = np.array([[0.0, -1 / k, half], [1 / k, 0.0, -half], [0.0, 0.0, 1.0]])
-        origin = np.array([self.pad_ned[0], self.pad_ned[1], 0.0])
+        origin = self.ground_origin
         hg = self._plane_homography(pose, origin, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), ground_from_tex)
         img = cv2.warpPerspective(self.ground, hg, (w, h), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         # pad: pick the mip level whose texel size matches the image pixel size at the pad
-        dist = float(np.linalg.norm(self.pad_ned - pose.position_ned))
+        dist = float(np.linalg.norm(pad_ned - pose.position_ned))
         img_px_per_m = self.camera.fx / max(dist, 0.05)
         level = int(np.clip(math.floor(math.log2(max(PAD_TEXTURE_PX_PER_M / img_px_per_m, 1.0))), 0, len(self.pad_levels) - 1))
         tex = self.pad_levels[level]
@@ -91,8 +118,6 @@ class SceneRenderer:
         lp = self.pad.size_m / 2
         pad_from_tex = np.array([[0.0, -1 / kp, lp], [1 / kp, 0.0, -lp], [0.0, 0.0, 1.0]])
         ch, sh = math.cos(self.pad_heading), math.sin(self.pad_heading)
-        hp = self._plane_homography(pose, self.pad_ned, np.array([ch, sh, 0.0]), np.array([-sh, ch, 0.0]), pad_from_tex)
+        hp = self._plane_homography(pose, pad_ned, np.array([ch, sh, 0.0]), np.array([-sh, ch, 0.0]), pad_from_tex)
         cv2.warpPerspective(tex, hp, (w, h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
-        if self._distorted:
-            img = cv2.remap(img, self._map_x, self._map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        return img
+        return self.lens.apply(img)

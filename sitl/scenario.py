@@ -37,6 +37,9 @@ class PadTruth(Strict):
     survey_error_north_m: float = 0.0
     survey_error_east_m: float = 0.0
     heading_error_deg: float = 0.0
+    # A pad on a moving vehicle (a boat, a truck): constant velocity from the scenario start.
+    velocity_north_m_s: float = 0.0
+    velocity_east_m_s: float = 0.0
 
 
 class Wind(Strict):
@@ -75,6 +78,9 @@ class SimCamera(Strict):
     # scenario file); by default the calibration is exact.
     config: str | None = None
     fps: Annotated[float, Field(gt=0, le=120)] = 30.0
+    # Capture-to-delivery delay (exposure, readout, USB, decoding) and its random spread.
+    latency_s: NonNegFloat = 0.0
+    jitter_s: NonNegFloat = 0.0
     noise_sigma: NonNegFloat = 2.0
     blur_sigma_px: NonNegFloat = 0.0
     lighting: Lighting = Lighting()

@@ -32,7 +32,7 @@ def test_demo_mission_loads_with_its_vehicle_and_camera():
     m = load_mission(DEMO_MISSION)
     assert m.mission.pad.aruco.size_m == 1.2
     assert m.camera.image_size == (1280, 720)
-    assert m.vehicle.camera_mount.offset_frd_m == (0.10, 0.0, 0.05)
+    assert m.vehicle.camera_mount.offset_frd_m == (0.10, 0.0, -0.05)
 
 
 @pytest.mark.parametrize(

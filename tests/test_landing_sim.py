@@ -13,6 +13,16 @@ from .conftest import fly
 MODE_COMMANDS = {176, 21, 20, 22}  # DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF
 
 
+def assert_no_setpoint_gap(out, limit_s=0.100):
+    rec = out.record
+    a, b, gap = rec.worst_setpoint_gap(excuse_host_stalls=True)
+    if gap > limit_s:
+        phase = [t.phase.value for t in out.result.transitions if t.t <= a][-1:]
+        stalls = [(round(s0 - a, 3), round(s1 - s0, 3)) for s0, s1 in rec.host_stalls() if s1 > a - 0.3 and s0 < b + 0.3]
+        raise AssertionError(f"setpoint gap of {gap * 1000:.0f} ms (raw {(b - a) * 1000:.0f} ms) in {phase}; "
+                             f"host stalls nearby (start after gap start, length): {stalls}")
+
+
 def report(name, outcome):
     s = outcome.summary()
     print(f"\n{name}: outcome={s['outcome']} error={s['landing_error_m']} m duration={s['duration_s']} s "
@@ -30,7 +40,7 @@ def test_calm_landing_from_20m_is_within_5cm_and_120s():
     assert phases == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.TOUCHDOWN, Phase.LANDED]
     rec = out.record
     # Setpoints stream without a gap > 100 ms while the companion is in control.
-    assert rec.max_setpoint_gap_in_offboard(excuse_host_stalls=True) <= 0.100
+    assert_no_setpoint_gap(out)
     # Landed facing the pad heading, disarmed by the companion.
     assert abs(rec.touchdown["yaw_error_deg"]) < 5.0
     assert any("disarmed" in e for e in rec.events())
@@ -45,7 +55,7 @@ def test_wind_and_gps_bias_landing_within_10cm():
     report("windy_gps_bias", out)
     assert out.result.outcome is Phase.LANDED
     assert out.landing_error_m <= 0.10
-    assert out.record.max_setpoint_gap_in_offboard(excuse_host_stalls=True) <= 0.100
+    assert_no_setpoint_gap(out)
 
 
 def test_pad_out_of_view_on_arrival_is_found_by_the_search():

@@ -95,7 +95,8 @@ class ScriptedPipeline:
     def estimate(self):
         if self.visible:
             self.detections += 1
-            self._est = TargetEstimate(self.pad.copy(), 0.0, np.eye(3) * 1e-4, time.monotonic(), self.detections)
+            now = time.monotonic()
+            self._est = TargetEstimate(self.pad.copy(), np.zeros(2), 0.0, np.eye(5) * 1e-4, now, now, self.detections)
         return self._est
 
 

@@ -1,9 +1,10 @@
-"""The landing-target estimate: where the pad is in the local NED frame, and how sure.
+"""The landing-target estimate: where the pad is in the local NED frame, how it moves, how sure.
 
 Each pad observation (camera frame) becomes a measurement in NED using the vehicle's pose at
-the frame's capture time and the camera mount; a Kalman filter (filterpy) fuses them with a
-noise that grows with range. The pad is modelled as static, with a small random walk that
-absorbs the slow drift of the vehicle's own position estimate.
+the frame's capture time and the camera mount. A Kalman filter (filterpy) with state
+[n, e, d, vn, ve] fuses them: constant velocity horizontally (a pad on a moving vehicle), a
+random walk vertically, measurement noise growing with range. The estimate is predicted
+forward to the time it is asked for, so the controller acts on where the pad is now.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
 from ..config import CameraMount
@@ -22,9 +24,9 @@ from .vehicle_state import Pose
 # Measurement noise: sigma = base + per-metre * range (PnP error grows with distance).
 MEAS_SIGMA_BASE_M = 0.01
 MEAS_SIGMA_PER_M = 0.006
-# Random walk of the pad relative to the (drifting) local frame, m^2/s.
-PROCESS_NOISE_M2_S = 0.002
-INITIAL_SIGMA_M = 1.0
+# Vertical random walk (absorbs baro / local-frame drift), m^2/s.
+VERTICAL_NOISE_M2_S = 0.01
+INITIAL_VELOCITY_SIGMA_M_S = 0.5
 # Measurements further than this many sigmas from the estimate are outliers; this many in a
 # row mean the estimate itself is wrong and it restarts.
 GATE_SIGMAS = 5.0
@@ -43,15 +45,21 @@ class PadMeasurement:
 
 @dataclass(frozen=True)
 class TargetEstimate:
-    position_ned: np.ndarray
+    position_ned: np.ndarray  # predicted to `t`
+    velocity_ne: np.ndarray
     heading: float
-    covariance: np.ndarray  # 3x3, m^2
+    covariance: np.ndarray  # 5x5: n, e, d (m^2), vn, ve ((m/s)^2)
+    t: float
     last_measurement_t: float
     measurements: int
 
     @property
     def horizontal_sigma_m(self) -> float:
         return float(math.sqrt(max(self.covariance[0, 0], self.covariance[1, 1])))
+
+    @property
+    def velocity_sigma_m_s(self) -> float:
+        return float(math.sqrt(max(self.covariance[3, 3], self.covariance[4, 4])))
 
     def age(self, now: float) -> float:
         return now - self.last_measurement_t
@@ -67,8 +75,15 @@ def measurement_from_observation(obs: PadObservation, pose: Pose, mount: CameraM
     return PadMeasurement(obs.timestamp, pose.position_ned + rel_ned, heading, float(rel_ned[2]), sigma)
 
 
+def _transition(dt: float) -> np.ndarray:
+    f = np.eye(5)
+    f[0, 3] = f[1, 4] = dt
+    return f
+
+
 class TargetEstimator:
-    def __init__(self) -> None:
+    def __init__(self, acceleration_sigma_m_s2: float = 0.3) -> None:
+        self.accel_sigma = acceleration_sigma_m_s2
         self._kf: KalmanFilter | None = None
         self._t = 0.0
         self._heading = 0.0
@@ -76,15 +91,21 @@ class TargetEstimator:
         self._outliers = 0
         self._last_meas_t = -math.inf
 
-    def reset(self) -> None:
-        self.__init__()
+    def _process_noise(self, dt: float) -> np.ndarray:
+        q = np.zeros((5, 5))
+        if dt <= 0:
+            return q
+        pair = Q_discrete_white_noise(dim=2, dt=dt, var=self.accel_sigma**2)
+        for i, j in ((0, 3), (1, 4)):
+            q[np.ix_([i, j], [i, j])] = pair
+        q[2, 2] = VERTICAL_NOISE_M2_S * dt
+        return q
 
     def _start(self, m: PadMeasurement) -> None:
-        kf = KalmanFilter(dim_x=3, dim_z=3)
-        kf.x = m.pad_ned.reshape(3, 1).copy()
-        kf.F = np.eye(3)
-        kf.H = np.eye(3)
-        kf.P = np.eye(3) * max(m.sigma_m, 0.05) ** 2 * 4.0
+        kf = KalmanFilter(dim_x=5, dim_z=3)
+        kf.x = np.array([*m.pad_ned, 0.0, 0.0]).reshape(5, 1)
+        kf.H = np.hstack([np.eye(3), np.zeros((3, 2))])
+        kf.P = np.diag([*(np.full(3, max(m.sigma_m, 0.05) ** 2 * 4.0)), *(np.full(2, INITIAL_VELOCITY_SIGMA_M_S**2))])
         self._kf = kf
         self._t = m.t
         self._heading = m.pad_heading
@@ -98,10 +119,10 @@ class TargetEstimator:
             self._start(m)
             return True
         kf = self._kf
-        dt = max(m.t - self._t, 0.0)
-        kf.Q = np.eye(3) * PROCESS_NOISE_M2_S * dt
-        kf.predict()
-        self._t = max(self._t, m.t)
+        dt = m.t - self._t
+        if dt > 0:
+            kf.predict(F=_transition(dt), Q=self._process_noise(dt))
+            self._t = m.t
         kf.R = np.eye(3) * m.sigma_m**2
         z = m.pad_ned.reshape(3, 1)
         innovation = z - kf.H @ kf.x
@@ -115,13 +136,20 @@ class TargetEstimator:
             return False
         self._outliers = 0
         kf.update(z)
-        self._heading += HEADING_SMOOTHING * math.remainder(m.pad_heading - self._heading, 2 * math.pi)
-        self._heading = math.remainder(self._heading, 2 * math.pi)
+        self._heading = math.remainder(self._heading + HEADING_SMOOTHING * math.remainder(m.pad_heading - self._heading, 2 * math.pi), 2 * math.pi)
         self._count += 1
         self._last_meas_t = max(self._last_meas_t, m.t)
         return True
 
-    def estimate(self) -> TargetEstimate | None:
+    def estimate(self, now: float | None = None) -> TargetEstimate | None:
+        """The estimate predicted to `now` (default: the last measurement's time)."""
         if self._kf is None:
             return None
-        return TargetEstimate(self._kf.x.reshape(3).copy(), self._heading, self._kf.P.copy(), self._last_meas_t, self._count)
+        x, p = self._kf.x.reshape(5), self._kf.P
+        t = self._t if now is None else max(now, self._t)
+        dt = t - self._t
+        if dt > 0:
+            f = _transition(dt)
+            x = f @ x
+            p = f @ p @ f.T + self._process_noise(dt)
+        return TargetEstimate(x[:3].copy(), x[3:5].copy(), self._heading, p.copy(), t, self._last_meas_t, self._count)

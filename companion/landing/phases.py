@@ -374,7 +374,7 @@ class LandingStateMachine:
             return
         pos = self.position()
         error = est.position_ned[:2] - pos[:2]
-        vel_h = self.centering.horizontal(self.now(), error, self.height_above_pad())
+        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, self.height_above_pad())
         vz = goto_velocity(pos, self.ctx.hold_position, 1.0, self.vehicle.max_climb_speed_m_s)[2]
         heading = math.degrees(est.heading)
         yaw_err = abs(math.degrees(wrap_pi(math.radians(heading) - self.link.telemetry.yaw)))
@@ -403,7 +403,8 @@ class LandingStateMachine:
             return
         pos = self.position()
         error = est.position_ned[:2] - pos[:2]
-        vel_h = self.centering.horizontal(self.now(), error, height)
+        # The pad's own velocity (a pad on a moving vehicle) is fed forward; the PID closes the rest.
+        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
         centred = self.centering.inside_cone(error, height)
         certain = est.horizontal_sigma_m < self.centering.cone_radius(height)
         recent = blind or est.age(self.now()) < d.max_estimate_age_s
@@ -411,7 +412,7 @@ class LandingStateMachine:
             # Commit only if, drifting as it is now, the vehicle would still touch down centred:
             # gusts move it during the last half metre too.
             t_go = height / self.m.touchdown.speed_m_s
-            drift = np.array(self.link.telemetry.velocity_ned[:2]) * t_go
+            drift = (np.array(self.link.telemetry.velocity_ned[:2]) - est.velocity_ne) * t_go
             if self.centering.inside_cone(error - drift, height):
                 await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off")
                 return
@@ -466,7 +467,7 @@ class LandingStateMachine:
         pos = self.position()
         height = self.height_above_pad()
         error = est.position_ned[:2] - pos[:2]
-        vel_h = self.centering.horizontal(self.now(), error, height)
+        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
         # A gust that pushes the vehicle well off the pad pauses the final descent until it is
         # back (below the pause height the legs are all but down: finish).
         pause = height > TOUCHDOWN_NO_PAUSE_BELOW_M and not self.centering.inside_cone(error / 2, height)

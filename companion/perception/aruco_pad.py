@@ -70,6 +70,8 @@ class ArucoPadDetector:
             features_expected=self._expected(rvec, tvec),
             reprojection_error_px=err,
             quality=quality,
+            image_points=img,
+            object_points=obj,
         )
 
     def _solve(self, obj: np.ndarray, img: np.ndarray, gravity_cam):

@@ -18,6 +18,8 @@ class PadObservation:
     features_expected: tuple[int, ...]  # features whose projection lies inside the image
     reprojection_error_px: float
     quality: float  # 0..1, how much to trust this pose
+    image_points: np.ndarray  # (N, 2) pixels of the seen features (as detected, distorted)
+    object_points: np.ndarray  # (N, 3) the same features in the pad frame, metres
 
     @property
     def range_m(self) -> float:

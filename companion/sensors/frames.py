@@ -26,6 +26,7 @@ class Frame:
     image: np.ndarray  # HxWx3 BGR uint8
     timestamp: float  # capture time, time.monotonic() seconds
     seq: int
+    arrival: float  # when the frame reached the companion
 
 
 class FrameSourceError(CompanionError):
@@ -74,7 +75,7 @@ class FrameSource:
                 image, stamp = got
                 with self._cond:
                     self._seq += 1
-                    self._latest = Frame(image, stamp, self._seq)
+                    self._latest = Frame(image, stamp, self._seq, time.monotonic())
                     self._cond.notify_all()
         except BaseException as exc:  # reported to the consumer, never swallowed
             log.exception("frame source %s failed", self.name)
@@ -103,9 +104,11 @@ class FrameSource:
 class VideoCaptureSource(FrameSource):
     """OpenCV VideoCapture: a device index ("0"), a file, an RTSP URL or a GStreamer pipeline."""
 
-    def __init__(self, spec: str) -> None:
+    def __init__(self, spec: str, latency_s: float = 0.0) -> None:
         super().__init__()
         self.spec = spec
+        # VideoCapture gives no exposure time: the configured fixed latency stands in for it.
+        self.latency_s = latency_s
         self.name = f"videocapture:{spec}"
         self._cap = None
 
@@ -120,7 +123,7 @@ class VideoCaptureSource(FrameSource):
 
     def _capture(self):
         ok, image = self._cap.read()
-        stamp = time.monotonic()
+        stamp = time.monotonic() - self.latency_s
         if not ok:
             raise FrameSourceError(f"camera '{self.spec}': no frame (end of stream or device lost)")
         if image.ndim != 3 or image.shape[2] != 3:

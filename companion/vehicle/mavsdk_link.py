@@ -71,6 +71,7 @@ class Telemetry:
     yaw: float = math.nan
     attitude_t: float = -math.inf
     rangefinder_m: float = math.nan
+    rangefinder_max_m: float = math.nan
     rangefinder_t: float = -math.inf
     connected: bool = False
     mode_t: float = -math.inf
@@ -231,7 +232,17 @@ class MavsdkLink:
 
     def _on_distance(self, d) -> None:
         self.telemetry.rangefinder_m = d.current_distance_m
+        self.telemetry.rangefinder_max_m = d.maximum_distance_m
         self.telemetry.rangefinder_t = time.monotonic()
+
+    def rangefinder(self) -> tuple[float, float] | None:
+        """(time, distance m) of the latest valid downward rangefinder reading, or None."""
+        t = self.telemetry
+        if not math.isfinite(t.rangefinder_m) or t.rangefinder_m <= 0:
+            return None
+        if math.isfinite(t.rangefinder_max_m) and t.rangefinder_m > t.rangefinder_max_m:
+            return None  # out of range
+        return t.rangefinder_t, t.rangefinder_m
 
     def _on_connected(self, connected: bool) -> None:
         self.telemetry.connected = bool(connected)

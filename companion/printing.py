@@ -1,0 +1,36 @@
+"""Printable sheets at true scale: the pad and the calibration board, as PNG and PDF."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+MARGIN_M = 0.02
+CAPTION_M = 0.03
+INCH_M = 0.0254
+
+
+def write_sheet(image: np.ndarray, size_m: tuple[float, float], out_stem: Path, caption: str) -> list[Path]:
+    """Write out_stem.png (with its DPI set for true scale) and out_stem.pdf (page = pattern + margins)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_stem.parent.mkdir(parents=True, exist_ok=True)
+    w_m, h_m = size_m
+    dpi = image.shape[1] / (w_m / INCH_M)
+    png = out_stem.with_suffix(".png")
+    plt.imsave(png, image, cmap="gray", vmin=0, vmax=255, dpi=dpi)
+    page_w, page_h = w_m + 2 * MARGIN_M, h_m + 2 * MARGIN_M + CAPTION_M
+    fig = plt.figure(figsize=(page_w / INCH_M, page_h / INCH_M))
+    ax = fig.add_axes([MARGIN_M / page_w, (MARGIN_M + CAPTION_M) / page_h, w_m / page_w, h_m / page_h])
+    ax.imshow(image, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    ax.set_axis_off()
+    fig.text(MARGIN_M / page_w, MARGIN_M / page_h, caption + "  —  print at 100 % (no scaling); check the dimensions",
+             fontsize=9, va="bottom")
+    pdf = out_stem.with_suffix(".pdf")
+    fig.savefig(pdf)
+    plt.close(fig)
+    return [png, pdf]
