@@ -91,15 +91,17 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str) -> No
 @click.option("--scenario", "scenario_name", default="calm", show_default=True,
               help="scenario name (sitl/scenarios/NAME.yaml) or a path to a scenario YAML")
 @click.option("--json", "as_json", is_flag=True, help="print the outcome as JSON on stdout")
+@click.option("--set", "overrides", multiple=True, metavar="SECTION.FIELD=VALUE",
+              help="override a mission setting, e.g. --set estimation.latency_compensation=false")
 @click.pass_context
-def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool) -> None:
+def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool, overrides: tuple[str, ...]) -> None:
     """Fly the mission against the embedded fake autopilot and simulated camera."""
     _setup_logging(ctx.obj["log_level"])
     from sitl.run import simulate
     from sitl.scenario import load_scenario
 
     try:
-        loaded = load_mission(mission_path)
+        loaded = load_mission(mission_path, overrides)
         scenario, scenario_path = load_scenario(scenario_name)
     except CompanionError as exc:
         _fail(exc)

@@ -298,9 +298,25 @@ def load_vehicle(path: str | Path) -> VehicleConfig:
     return parse_model(VehicleConfig, _read_yaml(path), path)
 
 
-def load_mission(path: str | Path) -> LoadedMission:
+def apply_overrides(data: dict[str, Any], overrides: list[str], path: Path) -> dict[str, Any]:
+    """Apply `section.field=value` settings (value in YAML syntax) on top of a file's data."""
+    for item in overrides:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(path, None, problem=f"override {item!r} is not of the form section.field=value")
+        node = data
+        parts = key.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise ConfigError(path, key, text, "cannot set a field inside a non-mapping value")
+        node[parts[-1]] = yaml.safe_load(text)
+    return data
+
+
+def load_mission(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LoadedMission:
     path = Path(path)
-    mission = parse_model(Mission, _read_yaml(path), path)
+    mission = parse_model(Mission, apply_overrides(_read_yaml(path), list(overrides), path), path)
     vehicle = load_vehicle(_referenced(path, "vehicle", mission.vehicle))
     camera = load_camera(_referenced(path, "camera", mission.camera))
     return LoadedMission(path=path, mission=mission, vehicle=vehicle, camera=camera)

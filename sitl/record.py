@@ -93,6 +93,14 @@ class FlightRecord:
         """Columns: t, n, e, d, vn, ve, vd, yaw (true state)."""
         return np.array([row[:8] for row in self.raw["trajectory"]], dtype=float)
 
+    def horizontal_speed_rms(self, t0: float, t1: float) -> float:
+        """RMS true horizontal speed between two times: how much the vehicle moves (oscillates)."""
+        tr = self.trajectory()
+        m = (tr[:, 0] >= t0) & (tr[:, 0] <= t1)
+        if not m.any():
+            return math.nan
+        return float(np.sqrt(np.mean(tr[m, 4] ** 2 + tr[m, 5] ** 2)))
+
     def time_of_mode(self, mode: str, cause: str | None = None) -> float | None:
         for t, m, c in self.mode_changes():
             if m == mode and (cause is None or c == cause):

@@ -21,3 +21,10 @@ def fly(scenario_name: str, mission=None, safety=None, on_started=None):
     loaded = mission or load_mission(DEMO_MISSION)
     scenario, path = load_scenario(scenario_name)
     return asyncio.run(simulate(loaded, scenario, path, safety=safety, on_started=on_started))
+
+
+def with_settings(loaded, **sections):
+    """A copy of a loaded mission with some fields of some sections changed."""
+    m = loaded.mission
+    updates = {name: getattr(m, name).model_copy(update=values) for name, values in sections.items()}
+    return loaded.model_copy(update={"mission": m.model_copy(update=updates)})

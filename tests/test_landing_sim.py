@@ -134,3 +134,47 @@ def test_sim_command_prints_phases_and_json_summary():
     # Phases were printed as they happened (on stderr with --json, so stdout stays parseable).
     for phase in ("gps_return", "center_descend", "touchdown", "landed"):
         assert f"] {phase}" in proc.stderr
+
+
+def _speed_rms_while_centring(out, settle_s=3.0):
+    """RMS horizontal speed in center_descend after it settles (to its end, or the run's end)."""
+    trs = out.result.transitions if out.result else []
+    start = next((t.t for t in trs if t.phase is Phase.CENTER_DESCEND), None)
+    traj = out.record.trajectory()
+    if start is None:  # never got there: judge the whole flight after the approach
+        start = traj[0, 0] + 10.0
+    end = next((t.t for t in trs if t.t > start and t.phase is not Phase.CENTER_DESCEND), traj[-1, 0])
+    return out.record.horizontal_speed_rms(start + settle_s, end)
+
+
+def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
+    from .conftest import with_settings
+
+    on = fly("latency_150ms")
+    report("latency_150ms, compensation on", on)
+    assert on.result.outcome is Phase.LANDED and on.landing_error_m <= 0.10
+    rms_on = _speed_rms_while_centring(on)
+    # No sustained oscillation: the vehicle sits still over the pad in the last seconds.
+    cd = [t.t for t in on.result.transitions if t.phase is Phase.TOUCHDOWN][0]
+    still = on.record.horizontal_speed_rms(cd - 4.0, cd)
+    off_mission = with_settings(demo_mission, estimation={"latency_compensation": False})
+    from sitl.run import simulate
+    from sitl.scenario import load_scenario
+    import asyncio
+
+    scenario, path = load_scenario("latency_150ms")
+    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 45.0}), path))
+    rms_off = _speed_rms_while_centring(off)
+    print(f"\nlatency 150 +- 30 ms: compensation on: landing error {on.landing_error_m * 100:.1f} cm, "
+          f"horizontal speed RMS while centring {rms_on:.3f} m/s, last 4 s {still:.3f} m/s; "
+          f"compensation off: landing error {'none' if off.landing_error_m is None else f'{off.landing_error_m * 100:.1f} cm'}, "
+          f"horizontal speed RMS {rms_off:.3f} m/s")
+    assert rms_on < 0.15 and still < 0.08
+    assert rms_off > 2 * rms_on
+
+
+def test_moving_pad_is_followed_and_landed_on():
+    out = fly("moving_pad")
+    report("moving_pad", out)
+    assert out.result.outcome is Phase.LANDED
+    assert out.landing_error_m <= 0.15  # measured against the moving pad's centre at touchdown

@@ -1,0 +1,110 @@
+import math
+
+import numpy as np
+import pytest
+
+from companion.estimation.box_tracker import BoxTrack, MultiBoxTracker
+from companion.estimation.ranging import choose_height, similar_triangles_distance
+from companion.estimation.target import PadMeasurement, TargetEstimator
+from companion.estimation.vehicle_state import StateHistory
+from sitl.ranging_study import ranging_table
+
+from .conftest import DEMO_MISSION
+
+
+def meas(t, n, e, d=0.0, sigma=0.05, heading=0.3):
+    return PadMeasurement(t, np.array([n, e, d]), heading, 10.0, sigma)
+
+
+def test_static_pad_estimate_converges_and_its_sigma_shrinks():
+    rng = np.random.default_rng(1)
+    est = TargetEstimator()
+    for k in range(90):
+        est.add(meas(k / 30, 5 + rng.normal(0, 0.05), -2 + rng.normal(0, 0.05)))
+    e = est.estimate(3.0)
+    assert np.allclose(e.position_ned[:2], [5, -2], atol=0.03)
+    assert np.linalg.norm(e.velocity_ne) < 0.1
+    assert e.horizontal_sigma_m < 0.03
+
+
+def test_moving_pad_velocity_is_estimated_and_the_estimate_is_predicted_to_now():
+    rng = np.random.default_rng(2)
+    est = TargetEstimator(acceleration_sigma_m_s2=0.3)
+    for k in range(150):
+        t = k / 30
+        est.add(meas(t, 1.0 + rng.normal(0, 0.03), 0.5 * t + rng.normal(0, 0.03)))
+    e = est.estimate(5.0 + 0.5)  # half a second after the last frame
+    assert e.velocity_ne == pytest.approx([0.0, 0.5], abs=0.06)
+    assert e.position_ned[1] == pytest.approx(0.5 * 5.5, abs=0.08)
+
+
+def test_outliers_are_gated_and_a_persistent_jump_restarts_the_estimate():
+    est = TargetEstimator()
+    for k in range(30):
+        est.add(meas(k / 30, 0.0, 0.0, sigma=0.02))
+    assert est.add(meas(1.0, 3.0, 0.0, sigma=0.02)) is False
+    assert est.estimate().position_ned[0] == pytest.approx(0.0, abs=0.01)
+    for k in range(4):
+        est.add(meas(1.1 + k / 30, 3.0, 0.0, sigma=0.02))
+    assert est.estimate().position_ned[0] == pytest.approx(3.0, abs=0.05)
+
+
+def test_state_history_interpolates_across_the_yaw_wrap():
+    h = StateHistory()
+    h.add_attitude(0.0, 0.0, 0.0, math.radians(179))
+    h.add_attitude(0.1, 0.0, 0.0, math.radians(-179))
+    h.add_position(0.0, [0, 0, -10])
+    h.add_position(0.1, [1, 0, -10])
+    pose = h.pose_at(0.05)
+    assert abs(abs(math.degrees(pose.yaw)) - 180) < 1e-6
+    assert pose.position_ned[0] == pytest.approx(0.5)
+
+
+def test_box_track_smooths_bridges_and_gates():
+    rng = np.random.default_rng(3)
+    tr = BoxTrack((100, 100, 140, 130), 0.0)
+    for k in range(1, 30):
+        t = k / 30
+        cx = 120 + 60 * t  # moving right at 60 px/s
+        tr.predict(t)
+        tr.update((cx - 20 + rng.normal(0, 1), 100 + rng.normal(0, 1), cx + 20 + rng.normal(0, 1), 130 + rng.normal(0, 1)))
+    assert tr.velocity_px_s[0] == pytest.approx(60, abs=10)
+    # A dropout of 5 frames is bridged by prediction.
+    tr.predict(34 / 30)
+    x1, _, x2, _ = tr.box
+    assert (x1 + x2) / 2 == pytest.approx(120 + 60 * 34 / 30, abs=4)
+    # A box far from the prediction is rejected.
+    assert tr.update((500, 400, 540, 430)) is False
+
+
+def test_multi_tracker_keeps_identities_through_crossing_paths():
+    trk = MultiBoxTracker()
+    ids = None
+    for k in range(40):
+        t = k / 30
+        a = (100 + 100 * t, 100, 130 + 100 * t, 130)
+        b = (300 - 100 * t, 200, 330 - 100 * t, 230)
+        confirmed = trk.step(t, [a, b], ["person", "person"])
+        if k == 5:
+            ids = {round(c.box[1]): c.id for c in confirmed}
+    final = {round(c.box[1]): c.id for c in trk.confirmed()}
+    assert ids and final == ids
+
+
+def test_height_choice_prefers_an_agreeing_rangefinder_and_rejects_a_disagreeing_one():
+    assert similar_triangles_distance(900.0, 1.2, 54.0) == pytest.approx(20.0)
+    c = choose_height(5.0, 5.1, 4, 5.05, math.radians(3))
+    assert c.source == "rangefinder" and c.height_m == pytest.approx(5.05 * math.cos(math.radians(3)))
+    c = choose_height(5.0, 5.1, 4, 3.0, math.radians(3))  # sees something on the pad
+    assert c.source == "pnp"
+    c = choose_height(5.0, 5.1, 1, None, 0.0)
+    assert c.source == "similar_triangles" or c.source == "pnp"
+    assert choose_height(5.0, 5.1, 4, 5.0, math.radians(25)).source == "pnp"  # too tilted
+
+
+def test_similar_triangles_height_within_5_percent_from_2_to_30_m(demo_mission):
+    rows = ranging_table(demo_mission, seed=1)
+    for r in rows:
+        assert r.similar_triangles_m is not None, r
+        assert abs(r.error_pct(r.similar_triangles_m)) < 5.0, r
+        assert abs(r.error_pct(r.pnp_m)) < 5.0, r
