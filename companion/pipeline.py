@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from .config import CameraMount, EstimationConfig
+from .estimation.box_tracker import BoxTrack
 from .estimation.ranging import HeightChoice, camera_height_similar_triangles, choose_height
 from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import StateHistory
@@ -25,6 +26,10 @@ from .sensors.frames import FrameSource
 log = logging.getLogger(__name__)
 
 FRAME_WAIT_S = 0.5
+# The pad's image box is tracked; once the track is established, a detection that fails its
+# gate this many times in a row means the track is stale (the view changed), not the detection.
+TRACK_ESTABLISHED_HITS = 5
+TRACK_RESET_AFTER_REJECTS = 5
 
 
 class PerceptionPipeline:
@@ -50,6 +55,9 @@ class PerceptionPipeline:
         self.camera = camera
         self.rangefinder = rangefinder
         self.last_height: HeightChoice | None = None
+        self.pad_track: BoxTrack | None = None
+        self.rejected_by_track = 0
+        self._track_rejects = 0
         self.height_sources: dict[str, int] = {}
 
     @property
@@ -83,6 +91,8 @@ class PerceptionPipeline:
         self.frames_processed += 1
         if obs is None or pose is None:
             return obs
+        if not self._track_box(obs):
+            return None
         m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose)
         with self._lock:
             self.last_observation = obs
@@ -90,6 +100,25 @@ class PerceptionPipeline:
             self.detections += 1
             self.estimator.add(m)
         return obs
+
+    def _track_box(self, obs: PadObservation) -> bool:
+        """Smooth the pad's image box (seed 002 tracker); False for a detection that jumps off it."""
+        if self.pad_track is None or self.pad_track.label != str(obs.features_seen):
+            # A new set of features is a new box definition (the box is min/max of their corners).
+            self.pad_track = BoxTrack(obs.box_px, obs.timestamp, str(obs.features_seen))
+            self._track_rejects = 0
+            return True
+        self.pad_track.predict(obs.timestamp)
+        if self.pad_track.update(obs.box_px):
+            self._track_rejects = 0
+            return True
+        if self.pad_track.hits < TRACK_ESTABLISHED_HITS or self._track_rejects >= TRACK_RESET_AFTER_REJECTS:
+            self.pad_track = BoxTrack(obs.box_px, obs.timestamp, str(obs.features_seen))
+            self._track_rejects = 0
+            return True
+        self._track_rejects += 1
+        self.rejected_by_track += 1
+        return False
 
     def _with_chosen_height(self, m: PadMeasurement, obs: PadObservation, pose) -> PadMeasurement:
         """Replace the measurement's height by the best source (PnP, similar triangles, rangefinder)."""

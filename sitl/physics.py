@@ -102,7 +102,7 @@ class Multicopter:
         if not s.on_ground:
             self._integral += af.velocity_integral_per_s2 * err * dt
             np.clip(self._integral, -4.0, 4.0, out=self._integral)
-        acc = af.velocity_gain_per_s * err + self._integral
+        acc = np.array([af.velocity_gain_per_s, af.velocity_gain_per_s, af.vertical_velocity_gain_per_s]) * err + self._integral
         ah = acc[:2]
         n = np.linalg.norm(ah)
         if n > af.max_horizontal_accel_m_s2:

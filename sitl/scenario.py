@@ -114,6 +114,7 @@ class Autopilot(Strict):
 class Airframe(Strict):
     # Velocity loop: PI on ground velocity, acceleration limited (first-order-like response).
     velocity_gain_per_s: PositiveFloat = 3.0
+    vertical_velocity_gain_per_s: PositiveFloat = 4.0  # PX4 MPC_Z_VEL_P_ACC
     velocity_integral_per_s2: NonNegFloat = 1.5
     max_horizontal_accel_m_s2: PositiveFloat = 4.0
     # PX4 MPC_ACC_UP_MAX / MPC_ACC_DOWN_MAX: braking a descent is an upward acceleration.

@@ -19,7 +19,9 @@ GATE_CHI2_4DOF = 18.47  # 99.9 % for a 4-dimensional measurement
 POSITION_NOISE_PX = 3.0
 SIZE_NOISE_PX = 4.0
 ACCEL_NOISE_PX_S2 = 200.0
-SIZE_RATE_NOISE_PX_S = 20.0
+# Sizes change by a fraction per second (approach, descent), so their noise scales with size.
+SIZE_RATE_FRACTION_S = 0.6
+RELATIVE_MEAS_NOISE = 0.02
 
 
 def box_to_z(box) -> np.ndarray:
@@ -60,8 +62,13 @@ class BoxTrack:
         a = ACCEL_NOISE_PX_S2**2
         for p, v in ((0, 2), (1, 3)):
             q[p, p], q[p, v], q[v, p], q[v, v] = a * dt**4 / 4, a * dt**3 / 2, a * dt**3 / 2, a * dt**2
-        q[4, 4] = q[5, 5] = (SIZE_RATE_NOISE_PX_S * dt) ** 2
+        x = self.kf.x.ravel()
+        q[4, 4] = (SIZE_RATE_FRACTION_S * max(x[4], 10.0) * dt) ** 2
+        q[5, 5] = (SIZE_RATE_FRACTION_S * max(x[5], 10.0) * dt) ** 2
         self.kf.predict(F=f, Q=q)
+        size = max(x[4], x[5])
+        pos_noise = max(POSITION_NOISE_PX, RELATIVE_MEAS_NOISE * size)
+        self.kf.R = np.diag([pos_noise**2] * 2 + [max(SIZE_NOISE_PX, RELATIVE_MEAS_NOISE * size) ** 2] * 2)
         self.t = t
 
     def mahalanobis2(self, box) -> float:
