@@ -10,7 +10,6 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -139,7 +138,3 @@ class SimulatedVehicle:
                 self.stop()
             except RuntimeError:
                 pass
-
-
-def scenario_file_base(path: Path) -> Path:
-    return path.parent

@@ -65,6 +65,11 @@ class FlightRecord:
         """(start, end) of the times the simulator's own loop could not run: the host froze."""
         return [(t - d, t) for t, d in self.raw.get("loop_stalls", [])]
 
+    def running_time_between(self, a: float, b: float) -> float:
+        """b - a less the time the host had the simulator frozen in between."""
+        frozen = sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in self.host_stalls())
+        return b - a - frozen
+
     def max_setpoint_gap_in_offboard(self, until: float | None = None, excuse_host_stalls: bool = False) -> float:
         return self.worst_setpoint_gap(until, excuse_host_stalls)[2]
 
@@ -77,16 +82,15 @@ class FlightRecord:
         since the simulator's own loop keeps running in its own process.
         """
         times = np.array([s[0] for s in self.setpoints()])
-        stalls = self.host_stalls() if excuse_host_stalls else []
         worst = (0.0, 0.0, 0.0)
         for start, end in self.offboard_intervals():
             end = min(end, until) if until is not None else end
             inside = times[(times >= start) & (times <= end)]
             edges = np.concatenate([[start], inside, [end]])
             for a, b in zip(edges[:-1], edges[1:]):
-                frozen = sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in stalls)
-                if b - a - frozen > worst[2]:
-                    worst = (float(a), float(b), float(b - a - frozen))
+                gap = self.running_time_between(a, b) if excuse_host_stalls else b - a
+                if gap > worst[2]:
+                    worst = (float(a), float(b), float(gap))
         return worst
 
     def trajectory(self) -> np.ndarray:

@@ -1,13 +1,11 @@
 """`companion calibrate` on rendered views of a known simulated camera."""
 
-import math
 import subprocess
 import sys
 
 import cv2
 import numpy as np
 import pytest
-import yaml
 
 from companion.calibration import BoardSpec, CalibrationError, calibrate_views
 from companion.camera import CameraModel

@@ -9,7 +9,6 @@ from companion.estimation.target import PadMeasurement, TargetEstimator
 from companion.estimation.vehicle_state import StateHistory
 from sitl.ranging_study import ranging_table
 
-from .conftest import DEMO_MISSION
 
 
 def meas(t, n, e, d=0.0, sigma=0.05, heading=0.3):

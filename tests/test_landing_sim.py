@@ -1,7 +1,6 @@
 """Whole landings: the real MAVSDK against the fake autopilot over loopback UDP, the real OpenCV
 ArUco detector on rendered frames. Each test judges the companion from the autopilot's log."""
 
-import math
 
 import numpy as np
 
@@ -91,8 +90,10 @@ def test_pilot_takeover_stops_commanding_at_once():
     assert t_pilot is not None
     # No mode command from the companion after the pilot's change.
     assert not [c for c in rec.commands() if c[0] > t_pilot and c[1] in MODE_COMMANDS]
-    # No setpoint with motion later than 0.2 s after the change (MAVSDK re-sends the last one by itself).
-    late_moving = [s for s in rec.setpoints() if s[0] > t_pilot + 0.2 and (abs(s[3]) + abs(s[4]) + abs(s[5])) > 1e-6]
+    # No setpoint with motion later than 0.2 s after the change (MAVSDK re-sends the last one by
+    # itself); time during which the host froze the whole simulation does not count.
+    late_moving = [s for s in rec.setpoints() if s[0] > t_pilot and rec.running_time_between(t_pilot, s[0]) > 0.2
+                   and (abs(s[3]) + abs(s[4]) + abs(s[5])) > 1e-6]
     assert not late_moving, late_moving[:3]
     # And the stream stops altogether soon after.
     assert not [s for s in rec.setpoints() if s[0] > t_pilot + 1.0]

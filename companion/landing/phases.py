@@ -77,6 +77,8 @@ class LandingResult:
     holds: int
     started_t: float
     ended_t: float
+    # Which source gave the height above the pad, per measurement (PnP, similar triangles, rangefinder).
+    height_sources: dict[str, int] = field(default_factory=dict)
 
     @property
     def landed(self) -> bool:
@@ -507,4 +509,4 @@ class LandingStateMachine:
             await asyncio.wait(list(self._status_tasks), timeout=1.0)
         last = self.transitions[-1] if self.transitions else Transition(self.now(), self.phase, "")
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
-                             self.started_t, self.now())
+                             self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})))
