@@ -207,7 +207,7 @@ class EstimationConfig(Strict):
 
 
 class LinkConfig(Strict):
-    setpoint_rate_hz: Annotated[float, Field(ge=20, le=100)] = 25.0
+    setpoint_rate_hz: Annotated[float, Field(ge=20, le=100)] = 50.0
     # Asked of the autopilot so that a pilot's mode change is seen within ~0.1 s.
     heartbeat_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
     connect_timeout_s: PositiveFloat = 15.0

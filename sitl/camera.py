@@ -1,9 +1,11 @@
-"""The simulated downward camera: a frame source rendered from the true vehicle pose.
+"""The simulated downward camera: frames rendered from the true vehicle pose.
 
-It reads the truth that the fake autopilot publishes, renders the pad and ground through the
-true camera model (intrinsics, distortion, mount), and applies the scenario's impairments:
-lighting changes, blur, sensor noise and blackouts. The companion receives its frames through
-the same FrameSource interface as a real camera.
+It runs in a process of its own, like a camera is a device of its own: it reads the truth that
+the fake autopilot publishes, renders the pad and ground through the true camera model
+(intrinsics, distortion, mount), applies the scenario's impairments (lighting changes, blur,
+sensor noise, blackouts, latency and jitter) and hands the frames over through shared memory.
+The companion reads them through the same FrameSource interface as a real camera, and never
+sees the truth.
 """
 
 from __future__ import annotations
@@ -15,28 +17,33 @@ from collections import deque
 import cv2
 import numpy as np
 
+import multiprocessing as mp
+from multiprocessing import shared_memory
+
 from companion.camera import CameraModel
-from companion.config import CameraMount
+from companion.config import ArucoPadConfig, CameraConfig, CameraMount
 from companion.pads import ArucoPadGeometry
 from companion.sensors.frames import FrameSource
 
-from .harness import SimulatedVehicle
+from .harness import SimulatedVehicle, read_truth
 from .render import SceneRenderer, camera_pose
 from .scenario import SimCamera as SimCameraConfig
 
 NOISE_BANK_SIZE = 8
+SLOTS = 3  # frame buffers in shared memory: the writer never touches the one being read
+POLL_S = 0.002
+START_TIMEOUT_S = 20.0
 
 
-class SimulatedCamera(FrameSource):
-    name = "sim-camera"
+class CameraSimulator:
+    """Renders frames at the camera's rate and releases each once its latency has passed."""
 
-    def __init__(self, vehicle: SimulatedVehicle, camera: CameraModel, mount: CameraMount,
+    def __init__(self, truth, pad_ned, pad_heading, camera: CameraModel, mount: CameraMount,
                  pad: ArucoPadGeometry, cfg: SimCameraConfig, seed: int = 0):
-        super().__init__()
-        self.vehicle = vehicle
+        self.truth = truth
         self.cfg = cfg
         self.mount = mount
-        self.renderer = SceneRenderer(camera, pad, vehicle.pad_ned, vehicle.pad_heading, seed=seed)
+        self.renderer = SceneRenderer(camera, pad, pad_ned, pad_heading, seed=seed)
         rng = np.random.default_rng(seed + 1)
         shape = (camera.height, camera.width, 3)
         # A bank of noise images, cycled: drawing fresh Gaussian noise per frame costs more than rendering.
@@ -59,8 +66,8 @@ class SimulatedCamera(FrameSource):
                 return True
         return False
 
-    def _capture(self):
-        """Renders a frame at each capture tick, and hands frames out once their latency has passed."""
+    def next_frame(self):
+        """The next frame due for delivery (blocking): (image, capture time)."""
         while True:
             now = time.monotonic()
             if self._in_flight and self._in_flight[0][0] <= now:
@@ -79,7 +86,7 @@ class SimulatedCamera(FrameSource):
             time.sleep(max(0.0, wake - time.monotonic()))
 
     def _render_now(self):
-        truth = self.vehicle.truth()
+        truth = self.truth()
         stamp = time.monotonic()
         if self._t0 is None:
             self._t0 = stamp
@@ -104,3 +111,105 @@ class SimulatedCamera(FrameSource):
                 noisy += self._noise[self.frames_rendered % len(self._noise)]
             img = np.clip(noisy, 0, 255).astype(np.uint8)
         return img
+
+
+def _camera_main(truth_array, pad_ned, pad_heading, camera_json, mount_json, pad_json, cfg_json, seed,
+                 shm_name, header, stop, ready) -> None:
+    camera = CameraModel.from_config(CameraConfig.model_validate_json(camera_json))
+    sim = CameraSimulator(lambda: read_truth(truth_array), pad_ned, pad_heading, camera,
+                          CameraMount.model_validate_json(mount_json),
+                          ArucoPadGeometry.from_config(ArucoPadConfig.model_validate_json(pad_json)),
+                          SimCameraConfig.model_validate_json(cfg_json), seed)
+    shm = shared_memory.SharedMemory(name=shm_name)
+    shape = (SLOTS, camera.height, camera.width, 3)
+    frames = np.ndarray(shape, np.uint8, buffer=shm.buf)
+    ready.set()
+    seq = 0
+    try:
+        while not stop.is_set():
+            img, stamp = sim.next_frame()
+            seq += 1
+            slot = seq % SLOTS
+            frames[slot] = img
+            with header.get_lock():
+                header[0], header[1], header[2] = float(seq), stamp, float(slot)
+    finally:
+        del frames
+        shm.close()
+
+
+class SimulatedCamera:
+    """The camera process and, for the companion, its frame source."""
+
+    def __init__(self, vehicle: SimulatedVehicle, camera: CameraConfig, mount: CameraMount,
+                 pad: ArucoPadConfig, cfg: SimCameraConfig, seed: int = 0):
+        ctx = mp.get_context("spawn")
+        w, h = camera.image_size
+        self.shape = (SLOTS, h, w, 3)
+        self._shm = shared_memory.SharedMemory(create=True, size=int(np.prod(self.shape)))
+        self._header = ctx.Array("d", 3)
+        self._stop = ctx.Event()
+        self._ready = ctx.Event()
+        self._proc = ctx.Process(
+            target=_camera_main, name="sim-camera", daemon=True,
+            args=(vehicle.truth_array, vehicle.pad_ned.tolist(), vehicle.pad_heading, camera.model_dump_json(),
+                  mount.model_dump_json(), pad.model_dump_json(), cfg.model_dump_json(), seed,
+                  self._shm.name, self._header, self._stop, self._ready),
+        )
+        self.frames = SharedMemoryFrames(self)
+
+    def start(self) -> "SimulatedCamera":
+        self._proc.start()
+        if not self._ready.wait(START_TIMEOUT_S):
+            self._proc.kill()
+            raise RuntimeError("simulated camera did not start")
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._proc.join(timeout=3.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._shm.close()
+        self._shm.unlink()
+
+    def latest(self, after_seq: int):
+        """(image copy, capture time, seq) of the newest frame after after_seq, or None."""
+        with self._header.get_lock():
+            seq, stamp, slot = self._header[:]
+        if seq <= after_seq:
+            return None
+        view = np.ndarray(self.shape, np.uint8, buffer=self._shm.buf)
+        img = view[int(slot)].copy()
+        del view
+        return img, stamp, int(seq)
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return self._proc.is_alive()
+
+
+class SharedMemoryFrames(FrameSource):
+    """Frames from the simulated camera process (the companion's side of the camera)."""
+
+    name = "sim-camera"
+
+    def __init__(self, camera: SimulatedCamera):
+        super().__init__()
+        self._camera = camera
+        self._last_seq = 0
+
+    def _capture(self):
+        while not self._stop.is_set():
+            got = self._camera.latest(self._last_seq)
+            if got is not None:
+                img, stamp, self._last_seq = got
+                return img, stamp
+            if not self._camera.alive:
+                raise RuntimeError("the simulated camera process died")
+            time.sleep(POLL_S)
+        return None

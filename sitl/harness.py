@@ -36,6 +36,13 @@ class TruthSample:
     pad_ned: np.ndarray
 
 
+def read_truth(array) -> TruthSample:
+    with array.get_lock():
+        v = list(array[:])
+    return TruthSample(v[0], np.array(v[1:4]), np.array(v[4:7]), v[7], v[8], v[9], v[10] > 0.5, v[11] > 0.5,
+                       np.array([v[12], v[13], 0.0]))
+
+
 def _autopilot_main(scenario_json: str, pad_ned, pad_heading, start_ned, start_yaw, truth, pipe) -> None:
     from .autopilot import FakeAutopilot
 
@@ -104,11 +111,17 @@ class SimulatedVehicle:
         # The autopilot binds an ephemeral port; MAVSDK sends to it (see shared notes on udpin).
         return f"udpout://127.0.0.1:{self.port}"
 
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    @property
+    def truth_array(self):
+        """The shared truth, for the simulator's other devices (the camera process)."""
+        return self._truth
+
     def truth(self) -> TruthSample:
-        with self._truth.get_lock():
-            v = list(self._truth[:])
-        return TruthSample(v[0], np.array(v[1:4]), np.array(v[4:7]), v[7], v[8], v[9], v[10] > 0.5, v[11] > 0.5,
-                           np.array([v[12], v[13], 0.0]))
+        return read_truth(self._truth)
 
     def pilot_set_mode(self, mode: str) -> None:
         """Act as the pilot: switch the flight mode from the 'RC' side."""

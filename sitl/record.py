@@ -62,12 +62,20 @@ class FlightRecord:
         return out
 
     def host_stalls(self) -> list[tuple[float, float]]:
-        """(start, end) of the times the simulator's own loop could not run: the host froze."""
-        return [(t - d, t) for t, d in self.raw.get("loop_stalls", [])]
+        """(start, end) of the times the host froze the autopilot's core (its loop could not
+        run) or the companion's core (the freeze watch pinned there woke late)."""
+        own = [(t - d, t) for t, d in self.raw.get("loop_stalls", [])]
+        return sorted(own + [tuple(f) for f in self.raw.get("companion_core_freezes", [])])
 
     def running_time_between(self, a: float, b: float) -> float:
-        """b - a less the time the host had the simulator frozen in between."""
-        frozen = sum(max(0.0, min(b, s1) - max(a, s0)) for s0, s1 in self.host_stalls())
+        """b - a less the time during which the host froze a core of the simulation in between
+        (overlapping freezes of both cores count once)."""
+        frozen, end = 0.0, a
+        for s0, s1 in self.host_stalls():
+            s0, s1 = max(s0, end, a), min(s1, b)
+            if s1 > s0:
+                frozen += s1 - s0
+                end = s1
         return b - a - frozen
 
     def max_setpoint_gap_in_offboard(self, until: float | None = None, excuse_host_stalls: bool = False) -> float:

@@ -4,18 +4,18 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from companion.camera import CameraModel
-from companion.config import LoadedMission, load_camera
+from companion.config import CameraConfig, LoadedMission, load_camera
 from companion.daemon import fly_landing
 from companion.landing.phases import LandingResult
-from companion.pads import ArucoPadGeometry
 from companion.vehicle.mavsdk_link import MavsdkLink
 
 from .camera import SimulatedCamera
 from .harness import SimulatedVehicle
+from .host import FreezeWatch, pin, split_cores
 from .record import FlightRecord
 from .scenario import Scenario
 
@@ -50,28 +50,40 @@ class SimOutcome:
         return out
 
 
-def true_camera(loaded: LoadedMission, scenario: Scenario, scenario_path: Path) -> CameraModel:
+def true_camera(loaded: LoadedMission, scenario: Scenario, scenario_path: Path) -> CameraConfig:
     if scenario.camera.config is None:
-        return CameraModel.from_config(loaded.camera)
-    return CameraModel.from_config(load_camera((scenario_path.parent / scenario.camera.config).resolve()))
+        return loaded.camera
+    return load_camera((scenario_path.parent / scenario.camera.config).resolve())
 
 
 async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Path, safety=None,
                    on_transition=None, on_started=None) -> SimOutcome:
+    companion_cores, sim_cores = split_cores()
+    own_cores = os.sched_getaffinity(0) if companion_cores else None
+    watch = FreezeWatch(companion_cores).start()
     vehicle = SimulatedVehicle(scenario, loaded).start()
+    pin(vehicle.pid, sim_cores)
+    pin(0, companion_cores)  # this process runs the companion, as its own computer would
+    camera = None
     result, error = None, None
     link = MavsdkLink(vehicle.url, loaded.mission.link)
     try:
         camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
-                                 ArucoPadGeometry.from_config(loaded.mission.pad.aruco), scenario.camera, seed=scenario.seed)
+                                 loaded.mission.pad.aruco, scenario.camera, seed=scenario.seed).start()
+        pin(camera.pid, sim_cores)
         if on_started is not None:
             on_started(vehicle)
         await link.connect()
-        result = await asyncio.wait_for(fly_landing(loaded, link, camera, safety, on_transition), scenario.time_limit_s)
+        result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition),
+                                        scenario.time_limit_s)
         await asyncio.sleep(SETTLE_AFTER_LANDING_S)
     except asyncio.TimeoutError:
         error = f"scenario time limit of {scenario.time_limit_s:.0f} s reached"
     finally:
         await link.close()
+        if camera is not None:
+            camera.stop()
         record = vehicle.stop()
+        record.raw["companion_core_freezes"] = watch.stop()
+        pin(0, own_cores)
     return SimOutcome(result, record, error)
