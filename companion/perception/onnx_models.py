@@ -1,0 +1,177 @@
+"""ONNX models on onnxruntime: loading with clear errors, letterboxing, and one decoder per
+export format. Every learned detector of the product (obstacles now; pads and drones later)
+goes through here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+from ..errors import ModelFileError
+
+LETTERBOX_FILL = 0
+
+
+@dataclass(frozen=True)
+class Detection:
+    box: tuple[float, float, float, float]  # x1, y1, x2, y2 in the original image's pixels
+    score: float
+    class_id: int
+    label: str
+
+
+@dataclass(frozen=True)
+class Letterbox:
+    scale: float
+    pad_x: float
+    pad_y: float
+
+    def to_image(self, boxes: np.ndarray) -> np.ndarray:
+        out = boxes.copy()
+        out[:, [0, 2]] = (out[:, [0, 2]] - self.pad_x) / self.scale
+        out[:, [1, 3]] = (out[:, [1, 3]] - self.pad_y) / self.scale
+        return out
+
+
+def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, Letterbox]:
+    """Resize keeping the aspect ratio into a size x size canvas, centred."""
+    h, w = image.shape[:2]
+    scale = min(size / w, size / h)
+    nw, nh = int(round(w * scale)), int(round(h * scale))
+    canvas = np.full((size, size, 3), LETTERBOX_FILL, image.dtype)
+    px, py = (size - nw) // 2, (size - nh) // 2
+    canvas[py:py + nh, px:px + nw] = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR)
+    return canvas, Letterbox(scale, px, py)
+
+
+def open_session(path: Path, threads: int = 2) -> ort.InferenceSession:
+    if not path.is_file():
+        raise ModelFileError(f"{path}: model file not found")
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    # Spinning threads steal the cores the rest of the pipeline needs (see shared notes).
+    opts.add_session_config_entry("session.intra_op.allow_spinning", "0")
+    try:
+        return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises several types for a bad file
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ModelFileError(f"{path}: not a loadable ONNX model ({first})") from None
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, class_ids: np.ndarray, score_thr: float, iou_thr: float) -> np.ndarray:
+    """Per-class non-maximum suppression (OpenCV); returns kept indices."""
+    if len(boxes) == 0:
+        return np.zeros(0, int)
+    xywh = np.column_stack([boxes[:, 0], boxes[:, 1], boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1]])
+    keep = cv2.dnn.NMSBoxesBatched(xywh.tolist(), scores.tolist(), class_ids.tolist(), score_thr, iou_thr)
+    return np.asarray(keep, int).ravel()
+
+
+class NanoDetDecoder:
+    """NanoDet-m (GFL head): per stride S, sigmoid class scores [N, C] and box logits [N, 4*11]
+    (left, top, right, bottom distances as distributions over 0..10 bins, times S)."""
+
+    name = "nanodet"
+    BINS = 11
+    STRIDES = (8, 16, 32)
+    MEAN_BGR = np.array([103.53, 116.28, 123.675], np.float32)
+    STD_BGR = np.array([57.375, 57.12, 58.395], np.float32)
+
+    def __init__(self, input_size: int):
+        self.size = input_size
+        self.centres = {}
+        for s in self.STRIDES:
+            n = input_size // s
+            rows, cols = np.divmod(np.arange(n * n), n)
+            self.centres[s] = np.column_stack([(cols + 0.5) * s, (rows + 0.5) * s]).astype(np.float32)
+
+    def preprocess(self, bgr_letterboxed: np.ndarray) -> np.ndarray:
+        x = (bgr_letterboxed.astype(np.float32) - self.MEAN_BGR) / self.STD_BGR
+        return x.transpose(2, 0, 1)[None]
+
+    def expected_outputs(self, classes: int) -> dict[str, tuple]:
+        out = {}
+        for s in self.STRIDES:
+            n = (self.size // s) ** 2
+            out[f"cls_pred_stride_{s}"] = (1, n, classes)
+            out[f"dis_pred_stride_{s}"] = (1, n, 4 * self.BINS)
+        return out
+
+    def decode(self, outputs: dict[str, np.ndarray], score_thr: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        boxes, scores, ids = [], [], []
+        bins = np.arange(self.BINS, dtype=np.float32)
+        for s in self.STRIDES:
+            cls = outputs[f"cls_pred_stride_{s}"][0]
+            best = cls.max(axis=1)
+            keep = best > score_thr
+            if not keep.any():
+                continue
+            logits = outputs[f"dis_pred_stride_{s}"][0][keep].reshape(-1, 4, self.BINS)
+            e = np.exp(logits - logits.max(axis=2, keepdims=True))
+            dist = (e / e.sum(axis=2, keepdims=True)) @ bins * s
+            c = self.centres[s][keep]
+            boxes.append(np.column_stack([c[:, 0] - dist[:, 0], c[:, 1] - dist[:, 1], c[:, 0] + dist[:, 2], c[:, 1] + dist[:, 3]]))
+            scores.append(best[keep])
+            ids.append(cls[keep].argmax(axis=1))
+        if not boxes:
+            return np.zeros((0, 4), np.float32), np.zeros(0, np.float32), np.zeros(0, int)
+        return np.concatenate(boxes), np.concatenate(scores), np.concatenate(ids)
+
+
+class OnnxDetector:
+    """A detector model with its decoder: an image in, detections of the wanted labels out."""
+
+    def __init__(self, path: Path, labels: list[str], decoder_name: str = "nanodet", threads: int = 2,
+                 score_threshold: float = 0.35, iou_threshold: float = 0.5, wanted: set[str] | None = None):
+        self.path = Path(path)
+        self.labels = labels
+        self.score_threshold = score_threshold
+        self.iou_threshold = iou_threshold
+        self.wanted = wanted
+        self.session = open_session(self.path, threads)
+        inp = self.session.get_inputs()[0]
+        self.input_name = inp.name
+        shape = tuple(inp.shape)
+        if len(shape) != 4 or shape[1] != 3 or shape[2] != shape[3] or not isinstance(shape[2], int):
+            raise ModelFileError(f"{self.path}: expected an input of shape [1, 3, S, S], found {list(shape)}")
+        if decoder_name != "nanodet":
+            raise ModelFileError(f"{self.path}: unknown decoder {decoder_name!r} (known: nanodet)")
+        self.decoder = NanoDetDecoder(shape[2])
+        found = {o.name: tuple(o.shape) for o in self.session.get_outputs()}
+        expected = self.decoder.expected_outputs(len(labels))
+        if found != expected:
+            raise ModelFileError(f"{self.path}: outputs do not match the {decoder_name} decoder with {len(labels)} "
+                                 f"labels: expected {expected}, found {found}")
+
+    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+        if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
+            raise ValueError(f"expected an HxWx3 uint8 BGR frame, got {image_bgr.shape} {image_bgr.dtype}")
+        canvas, lb = letterbox(image_bgr, self.decoder.size)
+        raw = self.session.run(None, {self.input_name: self.decoder.preprocess(canvas)})
+        outputs = {o.name: r for o, r in zip(self.session.get_outputs(), raw)}
+        boxes, scores, ids = self.decoder.decode(outputs, self.score_threshold)
+        keep = nms(boxes, scores, ids, self.score_threshold, self.iou_threshold)
+        boxes = lb.to_image(boxes[keep]) if len(keep) else boxes[:0]
+        out = []
+        for b, s, c in zip(boxes, scores[keep], ids[keep]):
+            label = self.labels[int(c)]
+            if self.wanted is None or label in self.wanted:
+                out.append(Detection(tuple(float(v) for v in b), float(s), int(c), label))
+        return sorted(out, key=lambda d: -d.score)
+
+
+MODEL_DIR = Path(__file__).resolve().parents[2] / "models" / "obstacle"
+DEFAULT_OBSTACLE_MODEL = MODEL_DIR / "nanodet-m-416.onnx"
+DEFAULT_OBSTACLE_LABELS = MODEL_DIR / "coco_labels.txt"
+
+
+def load_labels(path: Path) -> list[str]:
+    if not path.is_file():
+        raise ModelFileError(f"{path}: label file not found")
+    return [line.strip() for line in path.read_text().splitlines() if line.strip()]
