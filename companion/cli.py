@@ -123,8 +123,10 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
                        f"east {td['error_east_m'] * 100:+.1f} cm), heading error {td['yaw_error_deg']:+.1f} deg")
         else:
             click.echo("landing error: no touchdown")
-        click.echo(f"duration: {summary['duration_s']} s, retries: {summary['retries']}, "
-                   f"longest setpoint gap in offboard: {summary['autopilot']['max_setpoint_gap_s'] * 1000:.0f} ms")
+        ap = summary["autopilot"]
+        click.echo(f"duration: {summary['duration_s']} s, retries: {summary['retries']}, longest setpoint gap in "
+                   f"offboard: {ap['max_setpoint_gap_excluding_host_stalls_s'] * 1000:.0f} ms "
+                   f"({ap['max_setpoint_gap_s'] * 1000:.0f} ms counting {ap['host_stalls']} freezes of this machine by its host)")
     sys.exit(0 if outcome.result is not None and outcome.result.landed else 1)
 
 
@@ -277,6 +279,32 @@ def make_pad(mission_path, out_stem):
     caption = f"ArUco pad {pad.size_m * 1000:.0f} mm, {pad.dictionary_name}; top edge = pad heading; {markers}"
     for p in write_sheet(img, (pad.size_m, pad.size_m), Path(out_stem), caption):
         click.echo(f"wrote {p}")
+
+
+@main.command()
+@click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True, type=click.Path(dir_okay=False))
+@click.option("--frames", default=40, show_default=True, help="rendered frames (a descent from 20 m to 1 m)")
+@click.option("--repeats", default=3, show_default=True, help="passes over the frames")
+@click.option("--threads", default=2, show_default=True, help="onnxruntime intra-op threads")
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the figures as JSON")
+def bench(mission_path, frames, repeats, threads, json_out):
+    """Time each pipeline stage per frame: median, p99, FPS and CPU time."""
+    from .bench import bench_json, format_bench, run_bench
+
+    try:
+        loaded = load_mission(mission_path)
+    except CompanionError as exc:
+        _fail(exc)
+    import os
+
+    results = run_bench(loaded, frames, repeats, threads)
+    click.echo(f"{os.cpu_count()} CPU cores; {frames} frames x {repeats} passes; camera {loaded.camera.image_size[0]}x"
+               f"{loaded.camera.image_size[1]}")
+    click.echo(format_bench(results))
+    if json_out:
+        with open(json_out, "w") as f:
+            f.write(bench_json(results))
+        click.echo(f"wrote {json_out}")
 
 
 if __name__ == "__main__":

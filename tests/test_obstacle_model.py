@@ -58,3 +58,20 @@ def test_bad_model_files_are_clear_errors(tmp_path):
         OnnxDetector(junk, labels)
     with pytest.raises(ModelFileError, match=r"expected \{.*found"):
         OnnxDetector(DEFAULT_OBSTACLE_MODEL, labels[:20])  # wrong class count for this model
+
+
+def test_bench_command_prints_every_stage(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    from .conftest import REPO
+
+    out = tmp_path / "bench.json"
+    proc = subprocess.run([sys.executable, "-m", "companion", "bench", "--frames", "4", "--repeats", "1",
+                           "--json-out", str(out)], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr
+    for stage in ("decode", "undistort", "ArUco", "obstacle detector", "target estimator", "centering"):
+        assert stage in proc.stdout
+    rows = json.loads(out.read_text())
+    assert all(r["median_ms"] > 0 for r in rows)
