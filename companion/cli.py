@@ -57,8 +57,10 @@ def main(ctx: click.Context, log_level: str) -> None:
 @click.option("--connect", "url", required=True, help="MAVSDK URL: udpin://0.0.0.0:14540, udpout://HOST:PORT, serial:///dev/ttyAMA0:921600")
 @click.option("--camera", "camera_spec", default="0", show_default=True,
               help="OpenCV VideoCapture source: device index, file, RTSP URL or GStreamer pipeline")
+@click.option("--record-dir", default="runs", show_default=True, type=click.Path(file_okay=False),
+              help="where the flight record folder goes")
 @click.pass_context
-def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str) -> None:
+def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, record_dir: str) -> None:
     """Connect to the autopilot and land on the mission's pad now."""
     _setup_logging(ctx.obj["log_level"])
     try:
@@ -69,19 +71,29 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str) -> No
     from .sensors.frames import VideoCaptureSource
     from .vehicle.mavsdk_link import MavsdkLink
 
-    async def go():
+    from pathlib import Path
+
+    from .records import FlightRecorder, new_run_folder
+
+    async def go(recorder):
         link = MavsdkLink(url, loaded.mission.link)
         try:
             await link.connect()
-            return await fly_landing(loaded, link, VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s), on_transition=PhasePrinter(sys.stdout))
+            frames = VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s)
+            return await fly_landing(loaded, link, frames, on_transition=PhasePrinter(sys.stdout), recorder=recorder)
         finally:
             await link.close()
 
+    recorder = FlightRecorder(new_run_folder(Path(record_dir), f"run-{loaded.mission.name}"))
     try:
-        result = asyncio.run(go())
+        result = asyncio.run(go(recorder))
     except CompanionError as exc:
+        recorder.close({"outcome": "error", "reason": str(exc)})
         _fail(exc)
-    click.echo(f"outcome: {result.outcome.value} ({result.reason})")
+    recorder.close({"outcome": result.outcome.value, "reason": result.reason, "retries": result.retries,
+                    "holds": result.holds, "time_per_phase_s": result.time_per_phase(),
+                    "height_sources": result.height_sources})
+    click.echo(f"outcome: {result.outcome.value} ({result.reason}); flight record: {recorder.folder}")
     sys.exit(0 if result.landed else 1)
 
 
@@ -93,8 +105,11 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str) -> No
 @click.option("--json", "as_json", is_flag=True, help="print the outcome as JSON on stdout")
 @click.option("--set", "overrides", multiple=True, metavar="SECTION.FIELD=VALUE",
               help="override a mission setting, e.g. --set estimation.latency_compensation=false")
+@click.option("--record-dir", default="runs", show_default=True, type=click.Path(file_okay=False),
+              help="where the flight record folder goes")
 @click.pass_context
-def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool, overrides: tuple[str, ...]) -> None:
+def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool, overrides: tuple[str, ...],
+        record_dir: str) -> None:
     """Fly the mission against the embedded fake autopilot and simulated camera."""
     _setup_logging(ctx.obj["log_level"])
     from sitl.run import simulate
@@ -107,8 +122,13 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
         _fail(exc)
     out = sys.stderr if as_json else sys.stdout
     click.echo(f"mission {loaded.mission.name} ({mission_path}), scenario {scenario.name}: {scenario.description}", file=out)
+    from pathlib import Path
+
+    from .records import FlightRecorder, new_run_folder
+
+    recorder = FlightRecorder(new_run_folder(Path(record_dir), f"sim-{scenario.name}"))
     try:
-        outcome = asyncio.run(simulate(loaded, scenario, scenario_path, on_transition=PhasePrinter(out)))
+        outcome = asyncio.run(simulate(loaded, scenario, scenario_path, on_transition=PhasePrinter(out), recorder=recorder))
     except CompanionError as exc:
         _fail(exc)
     summary = outcome.summary()
@@ -124,10 +144,24 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
         else:
             click.echo("landing error: no touchdown")
         ap = summary["autopilot"]
+        click.echo(f"flight record: {recorder.folder}")
         click.echo(f"duration: {summary['duration_s']} s, retries: {summary['retries']}, longest setpoint gap in "
                    f"offboard: {ap['max_setpoint_gap_excluding_host_stalls_s'] * 1000:.0f} ms "
                    f"({ap['max_setpoint_gap_s'] * 1000:.0f} ms counting {ap['host_stalls']} freezes of this machine by its host)")
     sys.exit(0 if outcome.result is not None and outcome.result.landed else 1)
+
+
+@main.command()
+@click.argument("folder", type=click.Path(file_okay=False))
+def report(folder: str) -> None:
+    """Rebuild a flight record's report.png from its log."""
+    from .records import write_report
+
+    try:
+        click.echo(f"wrote {write_report(folder)}")
+    except (FileNotFoundError, ValueError) as exc:
+        click.echo(f"error: {exc}", err=True)
+        sys.exit(2)
 
 
 @main.command()

@@ -34,7 +34,7 @@ TRACK_RESET_AFTER_REJECTS = 5
 
 class PerceptionPipeline:
     def __init__(self, frames: FrameSource, detector: PadDetector, history: StateHistory, mount: CameraMount,
-                 estimation: EstimationConfig | None = None, camera=None, rangefinder=None):
+                 estimation: EstimationConfig | None = None, camera=None, rangefinder=None, recorder=None):
         """camera: the CameraModel (for similar-triangles ranging); rangefinder: a callable
         returning (time, distance_m) of the latest downward rangefinder reading, or None."""
         self.frames = frames
@@ -54,6 +54,7 @@ class PerceptionPipeline:
         self._lock = threading.Lock()  # detection thread writes, control loop reads
         self.camera = camera
         self.rangefinder = rangefinder
+        self.recorder = recorder
         self.last_height: HeightChoice | None = None
         self.pad_track: BoxTrack | None = None
         self.rejected_by_track = 0
@@ -89,9 +90,9 @@ class PerceptionPipeline:
         gravity = self._gravity_in_camera(pose) if pose is not None else None
         obs = self.detector.detect(image, stamp, gravity)
         self.frames_processed += 1
-        if obs is None or pose is None:
-            return obs
-        if not self._track_box(obs):
+        if obs is None or pose is None or not self._track_box(obs):
+            if self.recorder is not None:
+                self.recorder.frame(stamp, [], None, None)
             return None
         m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose)
         with self._lock:
@@ -99,6 +100,9 @@ class PerceptionPipeline:
             self.last_measurement = m
             self.detections += 1
             self.estimator.add(m)
+            estimate = self.estimator.estimate()
+        if self.recorder is not None:
+            self.recorder.frame(stamp, obs.features_seen, estimate, self.last_height.source if self.last_height else None)
         return obs
 
     def _track_box(self, obs: PadObservation) -> bool:

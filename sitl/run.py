@@ -57,7 +57,7 @@ def true_camera(loaded: LoadedMission, scenario: Scenario, scenario_path: Path) 
 
 
 async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Path, safety=None,
-                   on_transition=None, on_started=None) -> SimOutcome:
+                   on_transition=None, on_started=None, recorder=None) -> SimOutcome:
     companion_cores, sim_cores = split_cores()
     own_cores = os.sched_getaffinity(0) if companion_cores else None
     watch = FreezeWatch(companion_cores).start()
@@ -74,7 +74,7 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
         if on_started is not None:
             on_started(vehicle)
         await link.connect()
-        result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition),
+        result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition, recorder),
                                         scenario.time_limit_s)
         await asyncio.sleep(SETTLE_AFTER_LANDING_S)
     except asyncio.TimeoutError:
@@ -86,4 +86,9 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
         record = vehicle.stop()
         record.raw["companion_core_freezes"] = watch.stop()
         pin(0, own_cores)
-    return SimOutcome(result, record, error)
+    outcome = SimOutcome(result, record, error)
+    if recorder is not None:
+        traj = record.raw["trajectory"][::5]
+        recorder.close(outcome.summary(), {"trajectory": [row[:4] for row in traj], "pad_ned": record.raw["pad_ned"],
+                                           "touchdown": record.touchdown})
+    return outcome

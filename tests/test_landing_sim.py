@@ -121,7 +121,7 @@ def test_safety_hold_stops_descent_and_resumes_when_clear():
     assert any("test obstacle" in t for t in out.record.statustexts())
 
 
-def test_sim_command_prints_phases_and_json_summary():
+def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(tmp_path):
     import json
     import subprocess
     import sys
@@ -129,7 +129,8 @@ def test_sim_command_prints_phases_and_json_summary():
     from .conftest import REPO
 
     proc = subprocess.run([sys.executable, "-m", "companion", "sim", "--mission", "missions/demo.yaml",
-                           "--scenario", "short_calm", "--json"], capture_output=True, text=True, timeout=180, cwd=REPO)
+                           "--scenario", "short_calm", "--json", "--record-dir", str(tmp_path)],
+                          capture_output=True, text=True, timeout=180, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
     assert summary["outcome"] == "landed" and summary["landing_error_m"] <= 0.05
@@ -137,6 +138,19 @@ def test_sim_command_prints_phases_and_json_summary():
     # Phases were printed as they happened (on stderr with --json, so stdout stays parseable).
     for phase in ("gps_return", "center_descend", "touchdown", "landed"):
         assert f"] {phase}" in proc.stderr
+    # The flight record: log, summary and report; `companion report` rebuilds the report from the log.
+    (folder,) = list(tmp_path.iterdir())
+    log = [json.loads(line) for line in (folder / "log.jsonl").read_text().splitlines()]
+    kinds = {r["kind"] for r in log}
+    assert kinds == {"frame", "control", "event"}
+    assert [r["phase"] for r in log if r["kind"] == "event"][-1] == "landed"
+    assert json.loads((folder / "summary.json").read_text())["outcome"] == "landed"
+    report = folder / "report.png"
+    first = report.stat().st_size
+    report.unlink()
+    proc = subprocess.run([sys.executable, "-m", "companion", "report", str(folder)], capture_output=True, text=True,
+                          timeout=60, cwd=REPO)
+    assert proc.returncode == 0 and report.is_file() and abs(report.stat().st_size - first) < 0.05 * first
 
 
 def _speed_rms_while_centring(out, settle_s=3.0):

@@ -123,7 +123,7 @@ class _Context:
 
 class LandingStateMachine:
     def __init__(self, loaded: LoadedMission, link, pipeline: PerceptionPipeline,
-                 safety: SafetyChecker | None = None, on_transition=None):
+                 safety: SafetyChecker | None = None, on_transition=None, recorder=None):
         self.loaded = loaded
         self.m = loaded.mission
         self.vehicle = loaded.vehicle
@@ -131,6 +131,7 @@ class LandingStateMachine:
         self.pipeline = pipeline
         self.safety = safety or AlwaysClear()
         self.on_transition = on_transition
+        self.recorder = recorder
         self.centering = CenteringController(self.m.descent, self.vehicle)
         self.phase = Phase.IDLE
         self.ctx = _Context()
@@ -188,7 +189,10 @@ class LandingStateMachine:
         if n > v.max_horizontal_speed_m_s:
             h = h * v.max_horizontal_speed_m_s / n
         vd = float(np.clip(vel[2], -v.max_climb_speed_m_s, v.max_descent_speed_m_s))
-        await self.link.send(VelocitySetpoint(float(h[0]), float(h[1]), vd, float(yaw_deg)))
+        sp = VelocitySetpoint(float(h[0]), float(h[1]), vd, float(yaw_deg))
+        await self.link.send(sp)
+        if self.recorder is not None:
+            self.recorder.control(self.phase.value, self.position(), sp, self.pipeline.estimate)
 
     def announce(self, text: str, severity: str = "info") -> None:
         log.log(logging.WARNING if severity in ("warning", "error", "critical") else logging.INFO, "%s", text)
@@ -201,6 +205,8 @@ class LandingStateMachine:
         self.ctx = _Context(entered_t=self.now(), measurements_at_entry=self.pipeline.detections)
         self.transitions.append(Transition(self.ctx.entered_t, phase, reason))
         self.announce(f"PL {phase.value}: {reason}", severity)
+        if self.recorder is not None:
+            self.recorder.event("transition", reason, phase=phase.value)
         if self.on_transition is not None:
             self.on_transition(phase, reason)
 

@@ -1,0 +1,145 @@
+"""Flight records: every landing writes one folder.
+
+    log.jsonl    one JSON object a line: "frame" (capture and processing times, features seen,
+                 pad estimate and its sigma, height source), "control" (phase, vehicle position,
+                 setpoint), "event" (transitions, holds, warnings)
+    summary.json the outcome, time per phase, holds, retries; the landing error where known
+    report.png   trajectory over the pad, horizontal error and height against time with the
+                 phases shaded, and the setpoints; `companion report DIR` rebuilds it from the log
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONTROL_EVERY_N_TICKS = 5  # 10 Hz of control lines is plenty to plot
+
+
+def new_run_folder(base: Path, name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    folder = base / f"{stamp}-{name}"
+    n = 1
+    while folder.exists():
+        n += 1
+        folder = base / f"{stamp}-{name}-{n}"
+    folder.mkdir(parents=True)
+    return folder
+
+
+class FlightRecorder:
+    def __init__(self, folder: Path):
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.folder / "log.jsonl", "w", encoding="utf-8")
+        self._lock = threading.Lock()  # frames come from the detection thread
+        self._ticks = 0
+
+    def _write(self, obj: dict) -> None:
+        line = json.dumps(obj, separators=(",", ":"))
+        with self._lock:
+            self._f.write(line + "\n")
+
+    def frame(self, capture_t: float, features, estimate, height_source: str | None) -> None:
+        obj = {"kind": "frame", "t": time.monotonic(), "capture_t": capture_t, "features": list(features or [])}
+        if estimate is not None:
+            obj["pad_ned"] = [round(float(v), 4) for v in estimate.position_ned]
+            obj["pad_sigma_m"] = round(estimate.horizontal_sigma_m, 4)
+        if height_source:
+            obj["height_source"] = height_source
+        self._write(obj)
+
+    def control(self, phase: str, position_ned, setpoint, estimate) -> None:
+        self._ticks += 1
+        if self._ticks % CONTROL_EVERY_N_TICKS:
+            return
+        obj = {"kind": "control", "t": time.monotonic(), "phase": phase,
+               "pos": [round(float(v), 3) for v in position_ned],
+               "sp": [round(setpoint.north_m_s, 3), round(setpoint.east_m_s, 3), round(setpoint.down_m_s, 3)]}
+        if estimate is not None:
+            obj["pad"] = [round(float(v), 3) for v in estimate.position_ned]
+        self._write(obj)
+
+    def event(self, kind: str, text: str, **extra) -> None:
+        self._write({"kind": "event", "t": time.monotonic(), "event": kind, "text": text, **extra})
+
+    def close(self, summary: dict, truth: dict | None = None) -> None:
+        with self._lock:
+            self._f.close()
+        (self.folder / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
+        if truth is not None:
+            (self.folder / "truth.json").write_text(json.dumps(truth, default=float))
+        write_report(self.folder)
+
+
+def read_log(folder: Path) -> list[dict]:
+    path = Path(folder) / "log.jsonl"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no flight log here")
+    out = []
+    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: line {i} is not JSON ({exc.msg})") from None
+    return out
+
+
+def write_report(folder: Path) -> Path:
+    """Draw report.png from the folder's log (and the simulator's truth, if present)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    log = read_log(folder)
+    control = [r for r in log if r["kind"] == "control"]
+    events = [r for r in log if r["kind"] == "event" and r["event"] == "transition"]
+    t0 = min((r["t"] for r in log), default=0.0)
+    fig, (ax_xy, ax_err, ax_h) = plt.subplots(1, 3, figsize=(16, 5))
+    if control:
+        t = np.array([r["t"] - t0 for r in control])
+        pos = np.array([r["pos"] for r in control])
+        pad = np.array([r.get("pad", [np.nan] * 3) for r in control])
+        sp = np.array([r["sp"] for r in control])
+        rel = pos - pad
+        ax_xy.plot(rel[:, 1], rel[:, 0], "-", lw=1, label="vehicle relative to pad estimate")
+        ax_xy.plot(0, 0, "ks", ms=10, label="pad")
+        ax_xy.set_xlabel("east of pad (m)")
+        ax_xy.set_ylabel("north of pad (m)")
+        ax_xy.axis("equal")
+        err = np.hypot(rel[:, 0], rel[:, 1])
+        ax_err.semilogy(t, np.maximum(err, 1e-3), label="horizontal error to estimate (m)")
+        ax_err.plot(t, np.hypot(sp[:, 0], sp[:, 1]), lw=0.8, label="horizontal setpoint (m/s)")
+        ax_h.plot(t, pad[:, 2] - pos[:, 2], label="height above pad (m)")
+        ax_h.plot(t, sp[:, 2], lw=0.8, label="down setpoint (m/s)")
+    truth_path = folder / "truth.json"
+    if truth_path.is_file():
+        truth = json.loads(truth_path.read_text())
+        tr = np.array(truth["trajectory"], float)
+        padt = np.array(truth["pad_ned"], float)
+        if tr.size:
+            ax_xy.plot(tr[:, 2] - padt[1], tr[:, 1] - padt[0], "--", lw=0.8, label="true path (simulator)")
+        td = truth.get("touchdown")
+        if td:
+            ax_xy.plot(td["error_east_m"], td["error_north_m"], "rx", ms=10, label=f"touchdown {td['error_m'] * 100:.1f} cm")
+    ends = [e["t"] - t0 for e in events[1:]] + [max((r["t"] for r in log), default=t0) - t0]
+    for i, (e, end) in enumerate(zip(events, ends)):
+        for ax in (ax_err, ax_h):
+            ax.axvspan(e["t"] - t0, end, alpha=0.08 if i % 2 else 0.16, color="C2")
+        ax_h.text(e["t"] - t0, ax_h.get_ylim()[1], e.get("phase", ""), rotation=90, va="top", fontsize=7)
+    for ax in (ax_err, ax_h):
+        ax.set_xlabel("time (s)")
+        ax.legend(fontsize=8)
+    ax_xy.legend(fontsize=8)
+    fig.suptitle(f"flight record {folder.name}")
+    fig.tight_layout()
+    out = folder / "report.png"
+    fig.savefig(out, dpi=90)
+    plt.close(fig)
+    return out
