@@ -135,8 +135,9 @@ def write_report(folder: Path) -> Path:
         ax_h.text(e["t"] - t0, ax_h.get_ylim()[1], e.get("phase", ""), rotation=90, va="top", fontsize=7)
     for ax in (ax_err, ax_h):
         ax.set_xlabel("time (s)")
-        ax.legend(fontsize=8)
-    ax_xy.legend(fontsize=8)
+    for ax in (ax_xy, ax_err, ax_h):
+        if ax.get_legend_handles_labels()[0]:  # an empty log (no link) has nothing to label
+            ax.legend(fontsize=8)
     fig.suptitle(f"flight record {folder.name}")
     fig.tight_layout()
     out = folder / "report.png"
