@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import signal
 import sys
 import time
 
@@ -30,6 +31,15 @@ def _setup_logging(level: str, stream=sys.stderr) -> None:
 def _fail(exc: CompanionError):
     click.echo(f"error: {exc}", err=True)
     sys.exit(exc.exit_code)
+
+
+def stop_on_signals() -> asyncio.Event:
+    """An event set by SIGTERM or SIGINT: the landing then hands the vehicle to its fallback."""
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(sig, stop.set)
+    return stop
 
 
 class PhasePrinter:
@@ -80,7 +90,8 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, recor
         try:
             await link.connect()
             frames = VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s)
-            return await fly_landing(loaded, link, frames, on_transition=PhasePrinter(sys.stdout), recorder=recorder)
+            return await fly_landing(loaded, link, frames, on_transition=PhasePrinter(sys.stdout), recorder=recorder,
+                                     stop_requested=stop_on_signals())
         finally:
             await link.close()
 
@@ -94,7 +105,7 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, recor
                     "holds": result.holds, "time_per_phase_s": result.time_per_phase(),
                     "height_sources": result.height_sources})
     click.echo(f"outcome: {result.outcome.value} ({result.reason}); flight record: {recorder.folder}")
-    sys.exit(0 if result.landed else 1)
+    sys.exit(0 if result.landed or _stopped_cleanly(result) else 1)
 
 
 @main.command()
@@ -127,8 +138,13 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
     from .records import FlightRecorder, new_run_folder
 
     recorder = FlightRecorder(new_run_folder(Path(record_dir), f"sim-{scenario.name}"))
+
+    async def go():
+        return await simulate(loaded, scenario, scenario_path, on_transition=PhasePrinter(out), recorder=recorder,
+                              stop_requested=stop_on_signals())
+
     try:
-        outcome = asyncio.run(simulate(loaded, scenario, scenario_path, on_transition=PhasePrinter(out), recorder=recorder))
+        outcome = asyncio.run(go())
     except CompanionError as exc:
         _fail(exc)
     summary = outcome.summary()
@@ -148,7 +164,13 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
         click.echo(f"duration: {summary['duration_s']} s, retries: {summary['retries']}, longest setpoint gap in "
                    f"offboard: {ap['max_setpoint_gap_excluding_host_stalls_s'] * 1000:.0f} ms "
                    f"({ap['max_setpoint_gap_s'] * 1000:.0f} ms counting {ap['host_stalls']} freezes of this machine by its host)")
-    sys.exit(0 if outcome.result is not None and outcome.result.landed else 1)
+    r = outcome.result
+    sys.exit(0 if r is not None and (r.landed or _stopped_cleanly(r)) else 1)
+
+
+def _stopped_cleanly(result) -> bool:
+    """Asked to stop (SIGTERM), and the vehicle was handed to its fallback: a clean exit."""
+    return result.outcome.value == "fallback" and result.reason == "companion asked to stop"
 
 
 @main.command()

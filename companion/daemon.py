@@ -22,14 +22,14 @@ def make_pad_detector(loaded: LoadedMission):
 
 
 async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: SafetyChecker | None = None,
-                      on_transition=None, recorder=None) -> LandingResult:
+                      on_transition=None, recorder=None, stop_requested=None) -> LandingResult:
     """Run one landing on a connected link; returns when the landing has ended, one way or another."""
     pipeline = PerceptionPipeline(frames, make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
                                   loaded.mission.estimation, CameraModel.from_config(loaded.camera), link.rangefinder,
                                   recorder)
     pipeline.start()
     try:
-        machine = LandingStateMachine(loaded, link, pipeline, safety, on_transition, recorder)
+        machine = LandingStateMachine(loaded, link, pipeline, safety, on_transition, recorder, stop_requested)
         return await machine.run()
     finally:
         await pipeline.stop()

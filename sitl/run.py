@@ -57,7 +57,7 @@ def true_camera(loaded: LoadedMission, scenario: Scenario, scenario_path: Path) 
 
 
 async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Path, safety=None,
-                   on_transition=None, on_started=None, recorder=None) -> SimOutcome:
+                   on_transition=None, on_started=None, recorder=None, stop_requested=None) -> SimOutcome:
     companion_cores, sim_cores = split_cores()
     own_cores = os.sched_getaffinity(0) if companion_cores else None
     watch = FreezeWatch(companion_cores).start()
@@ -74,7 +74,7 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
         if on_started is not None:
             on_started(vehicle)
         await link.connect()
-        result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition, recorder),
+        result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition, recorder, stop_requested),
                                         scenario.time_limit_s)
         await asyncio.sleep(SETTLE_AFTER_LANDING_S)
     except asyncio.TimeoutError:

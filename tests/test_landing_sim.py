@@ -195,3 +195,31 @@ def test_moving_pad_is_followed_and_landed_on():
     report("moving_pad", out)
     assert out.result.outcome is Phase.LANDED
     assert out.landing_error_m <= 0.15  # measured against the moving pad's centre at touchdown
+
+
+def test_sigterm_during_a_landing_hands_the_vehicle_to_its_fallback_and_exits_0(tmp_path):
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from .conftest import REPO
+
+    proc = subprocess.Popen([sys.executable, "-m", "companion", "sim", "--scenario", "short_calm",
+                             "--record-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=REPO)
+    deadline = time.monotonic() + 90
+    for line in proc.stdout:
+        if "center_descend" in line or time.monotonic() > deadline:
+            break
+    time.sleep(2.0)  # well into the descent
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err[-2000:]
+    assert "fallback" in out and "companion asked to stop" in out
+    (folder,) = list(tmp_path.iterdir())
+    summary = json.loads((folder / "summary.json").read_text())
+    assert summary["outcome"] == "fallback"
+    # The autopilot was commanded into the mission's fallback (land) and landed there.
+    assert summary["autopilot"]["final_mode"] == "LAND"

@@ -123,7 +123,9 @@ class _Context:
 
 class LandingStateMachine:
     def __init__(self, loaded: LoadedMission, link, pipeline: PerceptionPipeline,
-                 safety: SafetyChecker | None = None, on_transition=None, recorder=None):
+                 safety: SafetyChecker | None = None, on_transition=None, recorder=None, stop_requested=None):
+        """stop_requested: an asyncio.Event; once set (SIGTERM), the vehicle is handed to the
+        mission's fallback and the landing ends."""
         self.loaded = loaded
         self.m = loaded.mission
         self.vehicle = loaded.vehicle
@@ -132,6 +134,7 @@ class LandingStateMachine:
         self.safety = safety or AlwaysClear()
         self.on_transition = on_transition
         self.recorder = recorder
+        self.stop_requested = stop_requested
         self.centering = CenteringController(self.m.descent, self.vehicle)
         self.phase = Phase.IDLE
         self.ctx = _Context()
@@ -497,6 +500,9 @@ class LandingStateMachine:
                 tick = self.now()
                 if self.link.control_loss is not None:
                     await self.switch_to_pilot_override()
+                    break
+                if self.stop_requested is not None and self.stop_requested.is_set():
+                    await self.switch_to_fallback("companion asked to stop")
                     break
                 try:
                     if self.pipeline.error is not None:
