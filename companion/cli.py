@@ -69,12 +69,13 @@ def main(ctx: click.Context, log_level: str) -> None:
               help="OpenCV VideoCapture source: device index, file, RTSP URL or GStreamer pipeline")
 @click.option("--record-dir", default="runs", show_default=True, type=click.Path(file_okay=False),
               help="where the flight record folder goes")
+@click.option("--now", is_flag=True, help="land at once, whatever the mission's trigger says")
 @click.pass_context
-def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, record_dir: str) -> None:
-    """Connect to the autopilot and land on the mission's pad now."""
+def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, record_dir: str, now: bool) -> None:
+    """Connect to the autopilot and land on the mission's pad (at once, or on its trigger)."""
     _setup_logging(ctx.obj["log_level"])
     try:
-        loaded = load_mission(mission_path)  # before anything touches the vehicle
+        loaded = load_mission(mission_path, ["trigger.on=now"] if now else [])  # before anything touches the vehicle
     except CompanionError as exc:
         _fail(exc)
     from .daemon import fly_landing

@@ -213,11 +213,19 @@ class LinkConfig(Strict):
     connect_timeout_s: PositiveFloat = 15.0
 
 
+class TriggerConfig(Strict):
+    # now: land at once. rtl: wait until the autopilot is returning (RTL) and within within_m of
+    # the pad, then take over (the daemon is started before the flight).
+    on: Literal["now", "rtl"] = "now"
+    within_m: PositiveFloat = 60.0
+
+
 class Mission(Strict):
     name: str
     vehicle: str = "../config/vehicle_quad.yaml"
     camera: str = "../config/camera_sim.yaml"
     pad: PadConfig
+    trigger: TriggerConfig = TriggerConfig()
     approach: ApproachConfig = ApproachConfig()
     acquisition: AcquisitionConfig = AcquisitionConfig()
     alignment: AlignmentConfig = AlignmentConfig()

@@ -375,7 +375,9 @@ class FakeAutopilot:
         for i, act in enumerate(self.sc.pilot):
             if i in self.fired_pilot_actions:
                 continue
-            if self.mode == act.while_mode and height < act.below_height_m:
+            low = act.below_height_m is None or height < act.below_height_m
+            late = act.after_s is None or self._now() - self.boot >= act.after_s
+            if self.mode == act.while_mode and low and late:
                 self.fired_pilot_actions.add(i)
                 self._event(f"pilot switches to {act.set_mode}")
                 self.set_mode(act.set_mode, "pilot")

@@ -94,8 +94,10 @@ class Rangefinder(Strict):
 
 
 class PilotAction(Strict):
-    # The pilot switches mode when the true height first drops below this (in the given mode).
-    below_height_m: PositiveFloat
+    # The pilot switches mode once, when the vehicle is in while_mode and (if given) its true
+    # height has dropped below below_height_m and (if given) after_s have passed since the start.
+    below_height_m: PositiveFloat | None = None
+    after_s: NonNegFloat | None = None
     while_mode: str = "OFFBOARD"
     set_mode: Literal["POSCTL", "ALTCTL", "HOLD", "LAND", "RTL"] = "POSCTL"
 

@@ -223,3 +223,20 @@ def test_sigterm_during_a_landing_hands_the_vehicle_to_its_fallback_and_exits_0(
     assert summary["outcome"] == "fallback"
     # The autopilot was commanded into the mission's fallback (land) and landed there.
     assert summary["autopilot"]["final_mode"] == "LAND"
+
+
+def test_daemon_waits_for_rtl_then_takes_over_and_lands(demo_mission):
+    from .conftest import with_settings
+
+    out = fly("rtl_trigger", mission=with_settings(demo_mission, trigger={"on": "rtl"}))
+    report("rtl_trigger", out)
+    rec = out.record
+    t_rtl = rec.time_of_mode("RTL", cause="pilot")
+    t_off = rec.time_of_mode("OFFBOARD", cause="command")
+    assert t_rtl is not None and t_off is not None and t_off > t_rtl
+    # Nothing was commanded before the trigger: no setpoint, no mode command.
+    assert not [s for s in rec.setpoints() if s[0] < t_rtl]
+    assert not [c for c in rec.commands() if c[0] < t_rtl and c[1] in MODE_COMMANDS]
+    phases = [t.phase for t in out.result.transitions]
+    assert phases[0] is Phase.WAIT_TRIGGER and phases[1] is Phase.GPS_RETURN
+    assert out.result.outcome is Phase.LANDED and out.landing_error_m <= 0.05

@@ -40,10 +40,12 @@ TELEMETRY_STALE_S = 1.0
 SEARCH_REACHED_M = 1.0
 RETRY_REACHED_M = 0.5
 TOUCHDOWN_NO_PAUSE_BELOW_M = 0.15
+TRIGGER_POLL_S = 0.1
 
 
 class Phase(enum.Enum):
     IDLE = "idle"
+    WAIT_TRIGGER = "wait_trigger"
     GPS_RETURN = "gps_return"
     ACQUIRE = "acquire"
     ALIGN_YAW = "align_yaw"
@@ -491,10 +493,30 @@ class LandingStateMachine:
         t = self.link.telemetry
         return not t.connected and self.now() - t.local_t > LINK_LOST_TIMEOUT_S
 
+    async def wait_for_trigger(self) -> bool:
+        """Until the autopilot is returning (RTL) near the pad; no command is sent meanwhile.
+        False if asked to stop while waiting."""
+        trig = self.m.trigger
+        self._enter(Phase.WAIT_TRIGGER, f"waiting for RTL within {trig.within_m:.0f} m of the pad")
+        pad = self.m.pad
+        while True:
+            if self.stop_requested is not None and self.stop_requested.is_set():
+                self._enter(Phase.ABORTED, "companion asked to stop while waiting for the trigger")
+                return False
+            t = self.link.telemetry
+            if t.flight_mode == "RETURN_TO_LAUNCH" and t.armed and math.isfinite(t.latitude_deg):
+                rel = geodetic_to_ned(pad.latitude_deg, pad.longitude_deg, t.absolute_altitude_m,
+                                      (t.latitude_deg, t.longitude_deg, t.absolute_altitude_m))
+                if math.hypot(rel[0], rel[1]) <= trig.within_m:
+                    log.info("trigger: RTL %.0f m from the pad", math.hypot(rel[0], rel[1]))
+                    return True
+            await asyncio.sleep(TRIGGER_POLL_S)
+
     async def run(self) -> LandingResult:
         self.started_t = self.now()
         await self.link.wait_ready()
-        if await self.switch_to_gps_return():
+        triggered = self.m.trigger.on == "now" or await self.wait_for_trigger()
+        if triggered and await self.switch_to_gps_return():
             period = 1.0 / self.m.link.setpoint_rate_hz
             while self.phase not in TERMINAL:
                 tick = self.now()
