@@ -201,7 +201,7 @@ class EstimationConfig(Strict):
     # For cameras that give no capture time (OpenCV VideoCapture): exposure-to-arrival delay.
     camera_latency_s: Annotated[float, Field(ge=0, le=1.0)] = 0.0
     # How fast the pad's own velocity may change (a pad on a vehicle), m/s^2, 1-sigma.
-    target_acceleration_m_s2: NonNegFloat = 0.3
+    target_acceleration_m_s2: NonNegFloat = 0.15
     # Height above the pad: best available source, or one forced.
     height_source: Literal["auto", "pnp", "similar_triangles", "rangefinder"] = "auto"
 

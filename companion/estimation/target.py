@@ -32,6 +32,9 @@ INITIAL_VELOCITY_SIGMA_M_S = 0.5
 GATE_SIGMAS = 5.0
 RESTART_AFTER_OUTLIERS = 4
 HEADING_SMOOTHING = 0.3
+# The pad's velocity is used (fed forward, and to predict the pad while it is out of view) only
+# once it stands out of its own noise: a static pad must not drift away on velocity noise.
+VELOCITY_SIGNIFICANCE_SIGMAS = 3.0
 
 
 @dataclass(frozen=True)
@@ -145,7 +148,10 @@ class TargetEstimator:
         """The estimate predicted to `now` (default: the last measurement's time)."""
         if self._kf is None:
             return None
-        x, p = self._kf.x.reshape(5), self._kf.P
+        x, p = self._kf.x.reshape(5).copy(), self._kf.P
+        v_sigma = math.sqrt(max(p[3, 3], p[4, 4]))
+        if np.linalg.norm(x[3:5]) < VELOCITY_SIGNIFICANCE_SIGMAS * v_sigma:
+            x[3:5] = 0.0
         t = self._t if now is None else max(now, self._t)
         dt = t - self._t
         if dt > 0:

@@ -483,7 +483,7 @@ class LandingStateMachine:
         vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
         # A gust that pushes the vehicle well off the pad pauses the final descent until it is
         # back (below the pause height the legs are all but down: finish).
-        pause = height > TOUCHDOWN_NO_PAUSE_BELOW_M and not self.centering.inside_cone(error / 2, height)
+        pause = height > TOUCHDOWN_NO_PAUSE_BELOW_M and not self.centering.inside_cone(error, height)
         vz = 0.0 if pause else self.m.touchdown.speed_m_s
         await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
 
