@@ -70,11 +70,13 @@ def test_offboard_loss_failsafe_after_one_second(autopilot):
     setpoint(gcs, vn=1.0)
     time.sleep(0.05)
     assert set_offboard(gcs) == mavlink.MAV_RESULT_ACCEPTED
-    t_last = time.monotonic()
     time.sleep(1.5)
     rec = FlightRecord(ap.record)
     t_fs = rec.time_of_mode("LAND", cause="failsafe")
-    assert t_fs is not None and 0.9 <= t_fs - t_last <= 1.2
+    t_last = rec.setpoints()[-1][0]  # when the last setpoint reached the autopilot
+    assert t_fs is not None and t_fs - t_last >= 1.0
+    # ... and not much later, not counting any time the host froze this machine.
+    assert rec.running_time_between(t_last, t_fs) <= 1.1
 
 
 def test_velocity_setpoints_move_the_vehicle_and_yaw_follows(autopilot):
