@@ -74,11 +74,14 @@ def main(ctx: click.Context, log_level: str) -> None:
 def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, record_dir: str, now: bool) -> None:
     """Connect to the autopilot and land on the mission's pad (at once, or on its trigger)."""
     _setup_logging(ctx.obj["log_level"])
+    from .daemon import fly_landing, make_obstacle_detector
+
     try:
-        loaded = load_mission(mission_path, ["trigger.on=now"] if now else [])  # before anything touches the vehicle
+        # Everything that can be wrong with the files, before anything touches the vehicle.
+        loaded = load_mission(mission_path, ["trigger.on=now"] if now else [])
+        obstacle_detector = make_obstacle_detector(loaded)
     except CompanionError as exc:
         _fail(exc)
-    from .daemon import fly_landing
     from .sensors.frames import VideoCaptureSource
     from .vehicle.mavsdk_link import MavsdkLink
 
@@ -92,7 +95,7 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, recor
             await link.connect()
             frames = VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s)
             return await fly_landing(loaded, link, frames, on_transition=PhasePrinter(sys.stdout), recorder=recorder,
-                                     stop_requested=stop_on_signals())
+                                     stop_requested=stop_on_signals(), obstacle_detector=obstacle_detector)
         finally:
             await link.close()
 
@@ -128,8 +131,8 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
     from sitl.scenario import load_scenario
 
     try:
-        loaded = load_mission(mission_path, overrides)
         scenario, scenario_path = load_scenario(scenario_name)
+        loaded = load_mission(mission_path, [*scenario.mission_overrides, *overrides])
     except CompanionError as exc:
         _fail(exc)
     out = sys.stderr if as_json else sys.stdout
@@ -366,3 +369,39 @@ def bench(mission_path, frames, repeats, threads, json_out):
 
 if __name__ == "__main__":
     main()
+
+
+@main.command("safety-study")
+@click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True, type=click.Path(dir_okay=False))
+@click.option("--runs", default=50, show_default=True, help="randomized scenarios to fly")
+@click.option("--seed", default=0, show_default=True, help="seed of the randomization")
+@click.option("--detector", type=click.Choice(["ground_truth", "model"]), default="ground_truth", show_default=True,
+              help="the simulator's ground-truth detector (the safety logic) or the shipped model")
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the rows as JSON")
+@click.pass_context
+def safety_study(ctx, mission_path, runs, seed, detector, json_out):
+    """Fly seeded random safety scenarios (clear pads, people crossing or staying, cars and
+    people beside the pad, boxes dropped on it) and print one table."""
+    _setup_logging("error" if ctx.obj["log_level"] == "warning" else ctx.obj["log_level"])
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from sitl.safety_study import format_table, run_study, write_json
+
+    try:
+        load_mission(mission_path)
+    except CompanionError as exc:
+        _fail(exc)
+    bar = tqdm(total=runs, desc="safety study", unit="run", file=sys.stderr)
+
+    def progress(row):
+        bar.update(1)
+        bar.set_postfix_str(f"{row['case']}: {row['outcome']}")
+
+    rows = run_study(Path(mission_path), runs, seed, detector, progress)
+    bar.close()
+    click.echo(format_table(rows))
+    if json_out:
+        write_json(rows, Path(json_out))
+        click.echo(f"wrote {json_out}")

@@ -189,9 +189,67 @@ class RetryConfig(Strict):
     timeout_s: PositiveFloat = 30.0
 
 
+# COCO names of the things a vehicle must not land on (the shipped model's label set).
+DEFAULT_OBSTACLE_CLASSES = ("person", "bicycle", "car", "motorcycle", "bus", "truck", "dog", "cat", "horse",
+                            "sheep", "cow", "backpack", "suitcase", "chair", "bench", "umbrella", "sports ball")
+
+
+class ObstacleDetectorConfig(Strict):
+    # model: an ONNX detector (the shipped NanoDet-m, COCO, unless `model` names another);
+    # none: no detector (occlusion and evidence checks still apply); ground_truth: the
+    # simulator's own detector (misses and false alarms per scenario), for `companion sim` only.
+    source: Literal["model", "none", "ground_truth"] = "model"
+    # ONNX file and its label file (one class name per line), relative to the mission file.
+    model: str | None = None
+    labels: str | None = None
+    format: Literal["nanodet"] = "nanodet"
+    # Network input side, pixels (a multiple of 32 for a model with a free input size).
+    input_size: Annotated[int, Field(ge=64, le=1280, multiple_of=32)] = 320
+    classes: tuple[str, ...] = DEFAULT_OBSTACLE_CLASSES
+    score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.35
+    # Frames per second given to the detector (it runs beside the pad detector, on the newest frame).
+    rate_hz: Annotated[float, Field(gt=0, le=60)] = 15.0
+    threads: Annotated[int, Field(ge=1, le=16)] = 2
+
+
 class SafetyConfig(Strict):
-    hold_timeout_s: PositiveFloat = 60.0
+    enabled: bool = True
+    # Obstacles count when their ground footprint comes within this distance of the pad's edge.
+    margin_m: NonNegFloat = 0.5
+    # The safety hold climbs to this height above the pad if below it.
+    safe_height_m: PositiveFloat = 5.0
     clear_for_s: PositiveFloat = 3.0
+    hold_timeout_s: PositiveFloat = 60.0
+    # A tracked obstacle whose predicted path enters the margin within this horizon holds the
+    # descent before it arrives.
+    prediction_horizon_s: NonNegFloat = 2.0
+    # Detections that make a confirmed obstacle track, and how long an obstacle last seen in
+    # view is remembered (one that left the view is kept until its place is seen again).
+    confirm_detections: Annotated[int, Field(ge=1)] = 3
+    track_lost_after_s: PositiveFloat = 1.0
+    track_memory_s: PositiveFloat = 30.0
+    # Occlusion: the pad counts as occupied when this fraction of its visible surface cells
+    # differs from the printed pad, in looks spanning occlusion_confirm_s.
+    occlusion_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.04
+    occlusion_confirm_s: NonNegFloat = 0.3
+    # No evidence is not clearance: below safe_height_m and above last_look_height_m, the pad
+    # area must have been seen (pad found, frame usable, detector run) this recently to keep
+    # descending, and after no_evidence_hold_s without a look the vehicle goes into the hold.
+    evidence_max_age_s: PositiveFloat = 0.5
+    no_evidence_hold_s: PositiveFloat = 1.5
+    last_look_height_m: PositiveFloat = 1.5
+    # Where a hold that times out hands the vehicle: the mission's fallback, or another mode.
+    # A fallback of `land` would come down on the very thing that blocked the pad, so the
+    # abort holds instead (and says so).
+    abort_to: Literal["fallback", "hold", "rtl"] = "fallback"
+    obstacles: ObstacleDetectorConfig = ObstacleDetectorConfig()
+
+    @model_validator(mode="after")
+    def _check_heights(self):
+        if self.last_look_height_m >= self.safe_height_m:
+            raise ValueError(f"last_look_height_m ({self.last_look_height_m}) must be below safe_height_m "
+                             f"({self.safe_height_m})")
+        return self
 
 
 class EstimationConfig(Strict):

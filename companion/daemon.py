@@ -2,34 +2,101 @@
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 from .camera import CameraModel
 from .config import LoadedMission
+from .errors import ConfigError
+from .estimation.ground import GroundProjector
 from .landing.phases import LandingResult, LandingStateMachine
 from .pads import ArucoPadGeometry
 from .perception.aruco_pad import ArucoPadDetector
-from .pipeline import PerceptionPipeline
-from .safety.checker import SafetyChecker
+from .perception.onnx_models import DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector, load_labels
+from .pipeline import ObstaclePerception, PerceptionPipeline
+from .safety.checker import AlwaysClear, SafetyChecker
+from .safety.monitor import PadSafetyMonitor
+from .safety.occlusion import PadSurfaceCheck
 from .sensors.frames import FrameSource
 
 
-def make_pad_detector(loaded: LoadedMission):
-    """The pad detector for the mission's pad type (one place to add pad types)."""
+def pad_geometry(loaded: LoadedMission):
+    """The pad's geometry for the mission's pad type (one place to add pad types)."""
     pad = loaded.mission.pad
-    camera = CameraModel.from_config(loaded.camera)
     if pad.type == "aruco":
-        return ArucoPadDetector(ArucoPadGeometry.from_config(pad.aruco), camera)
+        return ArucoPadGeometry.from_config(pad.aruco)
     raise ValueError(f"unknown pad type {pad.type!r}")
 
 
+def make_pad_detector(loaded: LoadedMission):
+    camera = CameraModel.from_config(loaded.camera)
+    if loaded.mission.pad.type == "aruco":
+        return ArucoPadDetector(pad_geometry(loaded), camera)
+    raise ValueError(f"unknown pad type {loaded.mission.pad.type!r}")
+
+
+def make_obstacle_detector(loaded: LoadedMission):
+    """The mission's obstacle detector (None: none configured). The simulator supplies its own
+    ground-truth detector; anywhere else asking for it is a configuration error."""
+    safety = loaded.mission.safety
+    cfg = safety.obstacles
+    if not safety.enabled or cfg.source == "none":
+        return None
+    if cfg.source == "ground_truth":
+        raise ConfigError(loaded.path, "safety.obstacles.source", cfg.source,
+                          "the ground-truth detector exists only in `companion sim`")
+    base = loaded.path.parent
+    model = (base / cfg.model).resolve() if cfg.model else DEFAULT_OBSTACLE_MODEL
+    labels_path = (base / cfg.labels).resolve() if cfg.labels else DEFAULT_OBSTACLE_LABELS
+    labels = load_labels(Path(labels_path))
+    unknown = [c for c in cfg.classes if c not in labels]
+    if unknown:
+        raise ConfigError(loaded.path, "safety.obstacles.classes", unknown[0],
+                          f"not a class of the model (labels in {labels_path})")
+    threads = min(cfg.threads, len(os.sched_getaffinity(0)))
+    return OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=set(cfg.classes),
+                        input_size=cfg.input_size)
+
+
 async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: SafetyChecker | None = None,
-                      on_transition=None, recorder=None, stop_requested=None) -> LandingResult:
-    """Run one landing on a connected link; returns when the landing has ended, one way or another."""
+                      on_transition=None, recorder=None, stop_requested=None, obstacle_detector=None) -> LandingResult:
+    """Run one landing on a connected link; returns when the landing has ended, one way or another.
+
+    safety: a checker to use instead of the mission's own (tests); obstacle_detector: one to use
+    instead of the mission's model (the simulator's ground truth)."""
+    m = loaded.mission
+    camera = CameraModel.from_config(loaded.camera)
+    monitor = None
+    if safety is None and m.safety.enabled:
+        detector = obstacle_detector if obstacle_detector is not None else make_obstacle_detector(loaded)
+        monitor = PadSafetyMonitor(m.safety, pad_geometry(loaded).size_m, lambda: pad_pose(pipeline), detector is not None)
+        safety = monitor
     pipeline = PerceptionPipeline(frames, make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
-                                  loaded.mission.estimation, CameraModel.from_config(loaded.camera), link.rangefinder,
-                                  recorder)
+                                  m.estimation, camera, link.rangefinder, recorder,
+                                  PadSurfaceCheck(pad_geometry(loaded), camera) if monitor else None, monitor)
+    watchers = []
+    if monitor is not None and detector is not None:
+        watchers.append(ObstaclePerception(frames, detector, link.history, GroundProjector(camera, loaded.vehicle.camera_mount),
+                                           monitor, pipeline, lambda: ground_down(pipeline), m.safety.margin_m,
+                                           m.safety.obstacles.rate_hz, recorder))
     pipeline.start()
+    for w in watchers:
+        w.start()
     try:
-        machine = LandingStateMachine(loaded, link, pipeline, safety, on_transition, recorder, stop_requested)
+        machine = LandingStateMachine(loaded, link, pipeline, safety or AlwaysClear(), on_transition, recorder,
+                                      stop_requested, watchers)
         return await machine.run()
     finally:
+        for w in watchers:
+            await w.stop()
         await pipeline.stop()
+
+
+def pad_pose(pipeline: PerceptionPipeline):
+    est = pipeline.estimate
+    return None if est is None else (est.position_ned[:2], est.heading)
+
+
+def ground_down(pipeline: PerceptionPipeline):
+    est = pipeline.estimate
+    return None if est is None else float(est.position_ned[2])

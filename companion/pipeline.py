@@ -1,7 +1,9 @@
-"""Perception pipeline: frame -> pad observation -> NED measurement -> target estimate.
+"""Perception: frame -> pad observation -> NED measurement -> target estimate, and, beside it,
+frame -> obstacle detections -> ground footprints -> the safety monitor.
 
-Runs as its own asyncio task beside the state machine; detection runs in a worker thread
-(OpenCV releases the GIL), so the control loop keeps its rate whatever a frame costs.
+Each runs as its own asyncio task beside the state machine; detection runs in worker threads
+(OpenCV and onnxruntime release the GIL), so the control loop keeps its rate whatever a frame
+costs, and the obstacle detector (the slower one) never holds up the pad.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import math
 import threading
 import time
 
+import cv2
 import numpy as np
 
 from .config import CameraMount, EstimationConfig
@@ -20,7 +23,12 @@ from .estimation.ranging import HeightChoice, camera_height_similar_triangles, c
 from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
+from .estimation.ground import GroundProjector
+from .estimation.obstacle_tracks import GroundFootprint
 from .perception.pad import PadDetector, PadObservation
+from .safety.monitor import PadLook, PadSafetyMonitor
+from .safety.occlusion import PadSurfaceCheck
+from .safety.overlap import boxes_overlap, footprint_on_ground
 from .sensors.frames import FrameSource
 
 log = logging.getLogger(__name__)
@@ -30,13 +38,16 @@ FRAME_WAIT_S = 0.5
 # gate this many times in a row means the track is stale (the view changed), not the detection.
 TRACK_ESTABLISHED_HITS = 5
 TRACK_RESET_AFTER_REJECTS = 5
+BORDER_PX = 3.0  # an obstacle box this close to the image border is cut by it
 
 
 class PerceptionPipeline:
     def __init__(self, frames: FrameSource, detector: PadDetector, history: StateHistory, mount: CameraMount,
-                 estimation: EstimationConfig | None = None, camera=None, rangefinder=None, recorder=None):
+                 estimation: EstimationConfig | None = None, camera=None, rangefinder=None, recorder=None,
+                 surface_check: PadSurfaceCheck | None = None, monitor: PadSafetyMonitor | None = None):
         """camera: the CameraModel (for similar-triangles ranging); rangefinder: a callable
-        returning (time, distance_m) of the latest downward rangefinder reading, or None."""
+        returning (time, distance_m) of the latest downward rangefinder reading, or None;
+        surface_check and monitor: the occlusion check, and where each look at the pad goes."""
         self.frames = frames
         self.detector = detector
         self.history = history
@@ -60,6 +71,8 @@ class PerceptionPipeline:
         self.rejected_by_track = 0
         self._track_rejects = 0
         self.height_sources: dict[str, int] = {}
+        self.surface_check = surface_check
+        self.monitor = monitor
 
     @property
     def estimate(self) -> TargetEstimate | None:
@@ -91,9 +104,11 @@ class PerceptionPipeline:
         obs = self.detector.detect(image, stamp, gravity)
         self.frames_processed += 1
         if obs is None or pose is None or not self._track_box(obs):
+            self._report_look(image, stamp, None)
             if self.recorder is not None:
                 self.recorder.frame(stamp, [], None, None)
             return None
+        self._report_look(image, stamp, obs)
         m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose)
         with self._lock:
             self.last_observation = obs
@@ -104,6 +119,15 @@ class PerceptionPipeline:
         if self.recorder is not None:
             self.recorder.frame(stamp, obs.features_seen, estimate, self.last_height.source if self.last_height else None)
         return obs
+
+    def _report_look(self, image: np.ndarray, stamp: float, obs: PadObservation | None) -> None:
+        if self.monitor is None:
+            return
+        brightness = float(image[::16, ::16].mean())
+        surface = self.surface_check.check(image, obs) if (obs is not None and self.surface_check is not None) else None
+        self.monitor.add_look(PadLook(stamp, obs is not None, brightness, surface))
+        if surface is not None and surface.cells_covered and self.recorder is not None:
+            self.recorder.event("pad_surface", f"{surface.cells_covered}/{surface.cells_judged} cells covered", capture_t=stamp)
 
     def _track_box(self, obs: PadObservation) -> bool:
         """Smooth the pad's image box (seed 002 tracker); False for a detection that jumps off it."""
@@ -169,3 +193,96 @@ class PerceptionPipeline:
 
     def frame_age(self) -> float:
         return time.monotonic() - self.last_frame_t
+
+
+class ObstaclePerception:
+    """Frame -> obstacle detector -> footprints on the ground -> the safety monitor, at its own
+    rate on the newest frame. Where a detection cannot be put on the ground (no pad estimate
+    yet, a ray above the horizon), it is judged in the image against the pad's box."""
+
+    def __init__(self, frames: FrameSource, detector, history: StateHistory, projector: GroundProjector,
+                 monitor: PadSafetyMonitor, pad: PerceptionPipeline, ground_down_m, margin_m: float,
+                 rate_hz: float, recorder=None):
+        """ground_down_m(): the local down coordinate of the ground at the pad, or None."""
+        self.frames = frames
+        self.detector = detector
+        self.history = history
+        self.projector = projector
+        self.monitor = monitor
+        self.pad = pad
+        self.ground_down_m = ground_down_m
+        self.margin_m = margin_m
+        self.period = 1.0 / rate_hz
+        self.recorder = recorder
+        self.error: BaseException | None = None
+        self.frames_processed = 0
+        self._task: asyncio.Task | None = None
+
+    def start(self) -> None:
+        self._task = asyncio.ensure_future(self._run())
+
+    async def stop(self) -> None:
+        if self._task is not None:
+            self._task.cancel()
+            try:
+                await self._task
+            except BaseException:
+                pass
+
+    def process(self, image: np.ndarray, stamp: float) -> None:
+        detections = self.detector.detect(image, stamp)
+        self.frames_processed += 1
+        pose = self.history.pose_at(stamp)
+        ground = self.ground_down_m()
+        footprints, image_hits, in_view = [], [], None
+        if pose is not None and ground is not None:
+            view = self.projector.view_on_ground(pose, ground)
+            if view is not None:
+                hull = cv2.convexHull(view.astype(np.float32))
+                in_view = lambda ne: cv2.pointPolygonTest(hull, (float(ne[0]), float(ne[1])), False) >= 0  # noqa: E731
+        for d in detections:
+            poly = None
+            if pose is not None and ground is not None:
+                poly = footprint_on_ground(d.box, lambda px: self.projector.to_ground(px, pose, ground))
+                if not np.all(np.isfinite(poly)) or len(poly) < 3:
+                    poly = None
+            if poly is not None:
+                footprints.append(GroundFootprint(poly, d.label, d.score, self._at_border(d.box)))
+            elif self._over_pad_in_image(d.box, pose, ground):
+                image_hits.append(d.label)
+        tracks = self.monitor.add_detections(stamp, footprints, in_view, image_hits)
+        if self.recorder is not None and (detections or tracks):
+            self.recorder.obstacles(stamp, [(d.label, round(d.score, 2), [round(v, 1) for v in d.box]) for d in detections],
+                                    [(t.id, t.label, [round(float(v), 2) for v in t.position_ne],
+                                      [round(float(v), 2) for v in t.velocity_ne]) for t in tracks])
+
+    def _at_border(self, box) -> bool:
+        cam = self.projector.camera
+        x1, y1, x2, y2 = box
+        m = BORDER_PX
+        return x1 <= m or y1 <= m or x2 >= cam.width - 1 - m or y2 >= cam.height - 1 - m
+
+    def _over_pad_in_image(self, box, pose, ground) -> bool:
+        obs = self.pad.last_observation
+        if obs is None:
+            return False
+        # The margin in pixels at the pad's range.
+        margin_px = self.margin_m * self.projector.camera.fx / max(obs.range_m, 0.1)
+        return boxes_overlap(obs.box_px, box, margin_px)
+
+    async def _run(self) -> None:
+        seq = 0
+        try:
+            while True:
+                frame = await self.frames.next_frame(seq, FRAME_WAIT_S)
+                if frame is None:
+                    continue
+                seq = frame.seq
+                started = time.monotonic()
+                await asyncio.to_thread(self.process, frame.image, frame.timestamp)
+                await asyncio.sleep(max(0.0, started + self.period - time.monotonic()))
+        except asyncio.CancelledError:
+            raise
+        except BaseException as exc:
+            log.exception("obstacle perception failed")
+            self.error = exc

@@ -1,8 +1,9 @@
 """Flight records: every landing writes one folder.
 
     log.jsonl    one JSON object a line: "frame" (capture and processing times, features seen,
-                 pad estimate and its sigma, height source), "control" (phase, vehicle position,
-                 setpoint), "event" (transitions, holds, warnings)
+                 pad estimate and its sigma, height source), "obstacles" (detections and
+                 confirmed tracks), "control" (phase, vehicle position, setpoint), "event"
+                 (transitions, holds, warnings, pad surface cells covered)
     summary.json the outcome, time per phase, holds, retries; the landing error where known
     report.png   trajectory over the pad, horizontal error and height against time with the
                  phases shaded, and the setpoints; `companion report DIR` rebuilds it from the log
@@ -63,6 +64,12 @@ class FlightRecorder:
         if estimate is not None:
             obj["pad"] = [round(float(v), 3) for v in estimate.position_ned]
         self._write(obj)
+
+    def obstacles(self, capture_t: float, detections: list, tracks: list) -> None:
+        """One obstacle-detector frame: (label, score, box px) detections and confirmed
+        (id, label, north/east, velocity) tracks."""
+        self._write({"kind": "obstacles", "t": time.monotonic(), "capture_t": capture_t,
+                     "detections": detections, "tracks": tracks})
 
     def event(self, kind: str, text: str, **extra) -> None:
         self._write({"kind": "event", "t": time.monotonic(), "event": kind, "text": text, **extra})

@@ -24,6 +24,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from companion.geometry import ned_to_geodetic  # noqa: E402
 
+from .obstacles import ObstacleWorld  # noqa: E402
 from .physics import GpsErrorModel, Multicopter, VehicleTruth, WindModel  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 
@@ -94,6 +95,7 @@ class FakeAutopilot:
         self.wind_now = self.wind.step(0.0)
         self.gps_err = self.gps.step(0.0)
         self.truth_out = truth_out
+        self.obstacles = ObstacleWorld(scenario.obstacles, self.pad_ned0)
         self.conn = mavutil.mavlink_connection(f"udpin:{bind}", source_system=1, source_component=1)
         self.port = self.conn.port.getsockname()[1]
         self._install_rx_timestamps()
@@ -113,7 +115,8 @@ class FakeAutopilot:
         self.record = {
             "scenario": scenario.name, "pad_ned": self.pad_ned0[:2].tolist(), "pad_velocity": self.pad_velocity[:2].tolist(), "pad_heading_rad": pad_heading_rad,
             "setpoints": [], "modes": [], "commands": [], "trajectory": [], "statustext": [],
-            "events": [], "touchdown": None, "companion_heartbeats": 0, "loop_stalls": [], "disarmed_t": None,
+            "events": [], "obstacles": [], "obstacle_sizes": [list(o.size) for o in scenario.obstacles],
+            "obstacle_labels": [o.detector_label for o in scenario.obstacles], "touchdown": None, "companion_heartbeats": 0, "loop_stalls": [], "disarmed_t": None,
         }
         self._log_mode(self.mode, "start")
 
@@ -359,6 +362,7 @@ class FakeAutopilot:
                 "error_north_m": float(err[0]), "error_east_m": float(err[1]),
                 "error_m": float(np.linalg.norm(err)), "mode": self.mode,
                 "yaw_error_deg": math.degrees(math.atan2(math.sin(s.yaw - self.pad_heading), math.cos(s.yaw - self.pad_heading))),
+                "obstacles": self.obstacles.state(now)[:len(self.sc.obstacles)].tolist(),
             }
             self._event(f"touchdown {np.linalg.norm(err):.3f} m from the pad centre")
         # landing detection: on the ground and not commanded up, for a while
@@ -457,14 +461,17 @@ class FakeAutopilot:
     def _publish_truth(self, now: float) -> None:
         s = self.vehicle.s
         if self.truth_out is not None:
+            obstacles = self.obstacles.state(now)
             with self.truth_out.get_lock():
                 self.truth_out[:] = [now, *s.pos, *s.vel, s.roll, s.pitch, s.yaw, float(s.on_ground), float(self.armed),
-                                     *self.pad_position(now)[:2], self.pad_heading]
+                                     *self.pad_position(now)[:2], self.pad_heading, *obstacles.ravel()]
         if now - self.last_traj >= TRAJECTORY_PERIOD_S:
             self.last_traj = now
             self.record["trajectory"].append(
                 (now, *map(float, s.pos), *map(float, s.vel), float(s.yaw), self.mode, bool(self.armed))
             )
+            if self.sc.obstacles:
+                self.record["obstacles"].append((now, self.obstacles.state(now)[:len(self.sc.obstacles)].tolist()))
 
     # ------------------------------------------------------------------ main loop
 
@@ -491,6 +498,7 @@ class FakeAutopilot:
             if steps == 40:
                 sim_t = now  # we fell behind (machine stalled): do not try to catch up forever
             self._pilot_actions()
+            self.obstacles.step(now, -self.vehicle.s.pos[2], now - self.boot)
             self._send_due(now)
             self._publish_truth(now)
             time.sleep(max(0.0, sim_t + PHYSICS_DT_S - self._now()))

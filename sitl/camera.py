@@ -11,6 +11,7 @@ sees the truth.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections import deque
 
@@ -26,24 +27,32 @@ from companion.pads import ArucoPadGeometry
 from companion.sensors.frames import FrameSource
 
 from .harness import SimulatedVehicle, read_truth
+from .obstacles import GroundTruthDetections
 from .render import SceneRenderer, camera_pose
+from .scenario import Scenario
 from .scenario import SimCamera as SimCameraConfig
 
 NOISE_BANK_SIZE = 8
 SLOTS = 3  # frame buffers in shared memory: the writer never touches the one being read
 POLL_S = 0.002
 START_TIMEOUT_S = 20.0
+MAX_DETECTIONS = 16
+DETECTION_FIELDS = 6  # x1, y1, x2, y2, score, label index
+DETECTIONS_PER_SLOT = 1 + MAX_DETECTIONS * DETECTION_FIELDS
 
 
 class CameraSimulator:
     """Renders frames at the camera's rate and releases each once its latency has passed."""
 
     def __init__(self, truth, pad_ned, pad_heading, camera: CameraModel, mount: CameraMount,
-                 pad: ArucoPadGeometry, cfg: SimCameraConfig, seed: int = 0):
+                 pad: ArucoPadGeometry, cfg: SimCameraConfig, seed: int = 0, scenario: Scenario | None = None):
         self.truth = truth
         self.cfg = cfg
         self.mount = mount
-        self.renderer = SceneRenderer(camera, pad, pad_ned, pad_heading, seed=seed)
+        obstacles = scenario.obstacles if scenario is not None else ()
+        self.renderer = SceneRenderer(camera, pad, pad_ned, pad_heading, seed=seed, obstacles=obstacles)
+        self.ground_truth = GroundTruthDetections(obstacles, scenario.detector, camera.width, camera.height, seed) \
+            if scenario is not None else None
         rng = np.random.default_rng(seed + 1)
         shape = (camera.height, camera.width, 3)
         # A bank of noise images, cycled: drawing fresh Gaussian noise per frame costs more than rendering.
@@ -67,20 +76,20 @@ class CameraSimulator:
         return False
 
     def next_frame(self):
-        """The next frame due for delivery (blocking): (image, capture time)."""
+        """The next frame due for delivery (blocking): (image, capture time, ground-truth detections)."""
         while True:
             now = time.monotonic()
             if self._in_flight and self._in_flight[0][0] <= now:
-                _deliver_at, img, stamp = self._in_flight.popleft()
-                return img, stamp
+                _deliver_at, img, stamp, dets = self._in_flight.popleft()
+                return img, stamp, dets
             if now >= self._next:
                 self._next = max(self._next + self._period, now)
-                img, stamp = self._render_now()
+                img, stamp, dets = self._render_now()
                 delay = self.cfg.latency_s + self._rng.uniform(-self.cfg.jitter_s, self.cfg.jitter_s)
                 # a camera delivers in order, however its delay varies
                 deliver_at = max(stamp + max(delay, 0.0), self._last_delivery)
                 self._last_delivery = deliver_at
-                self._in_flight.append((deliver_at, img, stamp))
+                self._in_flight.append((deliver_at, img, stamp, dets))
                 continue
             wake = self._next if not self._in_flight else min(self._next, self._in_flight[0][0])
             time.sleep(max(0.0, wake - time.monotonic()))
@@ -91,13 +100,27 @@ class CameraSimulator:
         if self._t0 is None:
             self._t0 = stamp
         pose = camera_pose(truth.pos, truth.roll, truth.pitch, truth.yaw, self.mount.offset_frd_m, self.mount.yaw_deg)
+        dets = []
         if self._blacked_out(stamp, -truth.pos[2]):
             img = np.full((self.renderer.camera.height, self.renderer.camera.width, 3), 3, np.uint8)
         else:
-            img = self.renderer.render(pose, truth.pad_ned)
+            img = self.renderer.render(pose, truth.pad_ned, truth.obstacles)
+            if self.ground_truth is not None:
+                dets = self.ground_truth.frame(truth.obstacles, lambda pts: self._project(pose, pts))
         img = self._impair(img, stamp - self._t0)
         self.frames_rendered += 1
-        return img, stamp
+        return img, stamp, dets
+
+    def _project(self, pose, points_ned: np.ndarray) -> np.ndarray:
+        """NED points -> distorted pixels of this frame (NaN behind the camera)."""
+        cam = (np.asarray(points_ned, float) - pose.position_ned) @ pose.rotation_cam_from_ned.T
+        out = np.full((len(cam), 2), np.nan)
+        front = cam[:, 2] > 0.05
+        if front.any():
+            cm = self.renderer.camera
+            px, _ = cv2.projectPoints(cam[front], np.zeros(3), np.zeros(3), cm.matrix, cm.distortion)
+            out[front] = px.reshape(-1, 2)
+        return out
 
     def _impair(self, img: np.ndarray, t: float) -> np.ndarray:
         cfg = self.cfg
@@ -113,13 +136,14 @@ class CameraSimulator:
         return img
 
 
-def _camera_main(truth_array, pad_ned, pad_heading, camera_json, mount_json, pad_json, cfg_json, seed,
-                 shm_name, header, stop, ready) -> None:
+def _camera_main(truth_array, pad_ned, pad_heading, camera_json, mount_json, pad_json, scenario_json,
+                 shm_name, header, detections, stop, ready) -> None:
     camera = CameraModel.from_config(CameraConfig.model_validate_json(camera_json))
+    scenario = Scenario.model_validate_json(scenario_json)
     sim = CameraSimulator(lambda: read_truth(truth_array), pad_ned, pad_heading, camera,
                           CameraMount.model_validate_json(mount_json),
                           ArucoPadGeometry.from_config(ArucoPadConfig.model_validate_json(pad_json)),
-                          SimCameraConfig.model_validate_json(cfg_json), seed)
+                          scenario.camera, scenario.seed, scenario)
     shm = shared_memory.SharedMemory(name=shm_name)
     shape = (SLOTS, camera.height, camera.width, 3)
     frames = np.ndarray(shape, np.uint8, buffer=shm.buf)
@@ -127,10 +151,15 @@ def _camera_main(truth_array, pad_ned, pad_heading, camera_json, mount_json, pad
     seq = 0
     try:
         while not stop.is_set():
-            img, stamp = sim.next_frame()
+            img, stamp, dets = sim.next_frame()
             seq += 1
             slot = seq % SLOTS
             frames[slot] = img
+            row = [float(min(len(dets), MAX_DETECTIONS))]
+            for d in dets[:MAX_DETECTIONS]:
+                row.extend(d)
+            base = slot * DETECTIONS_PER_SLOT
+            detections[base:base + len(row)] = row
             with header.get_lock():
                 header[0], header[1], header[2] = float(seq), stamp, float(slot)
     finally:
@@ -142,8 +171,10 @@ class SimulatedCamera:
     """The camera process and, for the companion, its frame source."""
 
     def __init__(self, vehicle: SimulatedVehicle, camera: CameraConfig, mount: CameraMount,
-                 pad: ArucoPadConfig, cfg: SimCameraConfig, seed: int = 0):
+                 pad: ArucoPadConfig, scenario: Scenario):
         ctx = mp.get_context("spawn")
+        self.detection_labels = GroundTruthDetections(scenario.obstacles, scenario.detector, 1, 1, 0).labels
+        self._detections = ctx.Array("d", SLOTS * DETECTIONS_PER_SLOT, lock=False)
         w, h = camera.image_size
         self.shape = (SLOTS, h, w, 3)
         self._shm = shared_memory.SharedMemory(create=True, size=int(np.prod(self.shape)))
@@ -153,8 +184,8 @@ class SimulatedCamera:
         self._proc = ctx.Process(
             target=_camera_main, name="sim-camera", daemon=True,
             args=(vehicle.truth_array, vehicle.pad_ned.tolist(), vehicle.pad_heading, camera.model_dump_json(),
-                  mount.model_dump_json(), pad.model_dump_json(), cfg.model_dump_json(), seed,
-                  self._shm.name, self._header, self._stop, self._ready),
+                  mount.model_dump_json(), pad.model_dump_json(), scenario.model_dump_json(),
+                  self._shm.name, self._header, self._detections, self._stop, self._ready),
         )
         self.frames = SharedMemoryFrames(self)
 
@@ -174,7 +205,8 @@ class SimulatedCamera:
         self._shm.unlink()
 
     def latest(self, after_seq: int):
-        """(image copy, capture time, seq) of the newest frame after after_seq, or None."""
+        """(image copy, capture time, seq, ground-truth detections) of the newest frame after
+        after_seq, or None."""
         with self._header.get_lock():
             seq, stamp, slot = self._header[:]
         if seq <= after_seq:
@@ -182,7 +214,11 @@ class SimulatedCamera:
         view = np.ndarray(self.shape, np.uint8, buffer=self._shm.buf)
         img = view[int(slot)].copy()
         del view
-        return img, stamp, int(seq)
+        base = int(slot) * DETECTIONS_PER_SLOT
+        n = int(self._detections[base])
+        flat = self._detections[base + 1:base + 1 + n * DETECTION_FIELDS]
+        dets = [tuple(flat[i * DETECTION_FIELDS:(i + 1) * DETECTION_FIELDS]) for i in range(n)]
+        return img, stamp, int(seq), dets
 
     @property
     def pid(self) -> int:
@@ -202,14 +238,47 @@ class SharedMemoryFrames(FrameSource):
         super().__init__()
         self._camera = camera
         self._last_seq = 0
+        self._truth_lock = threading.Lock()
+        self._truth_by_stamp: deque = deque(maxlen=32)  # (capture time, ground-truth detections)
+
+    def ground_truth(self, stamp: float):
+        with self._truth_lock:
+            for t, dets in reversed(self._truth_by_stamp):
+                if t == stamp:
+                    return dets
+        return None
 
     def _capture(self):
         while not self._stop.is_set():
             got = self._camera.latest(self._last_seq)
             if got is not None:
-                img, stamp, self._last_seq = got
+                img, stamp, self._last_seq, dets = got
+                with self._truth_lock:
+                    self._truth_by_stamp.append((stamp, dets))
                 return img, stamp
             if not self._camera.alive:
                 raise RuntimeError("the simulated camera process died")
             time.sleep(POLL_S)
         return None
+
+
+class GroundTruthObstacleDetector:
+    """The simulator's obstacle detector (mission safety.obstacles.source: ground_truth): the
+    true boxes of each frame, with the scenario's misses and false alarms. It tests the safety
+    logic apart from any model; the companion's only view of the truth is these boxes."""
+
+    def __init__(self, camera: SimulatedCamera, wanted: set[str] | None = None):
+        self.frames = camera.frames
+        self.labels = camera.detection_labels
+        self.wanted = wanted
+
+    def detect(self, image: np.ndarray, timestamp: float | None = None):
+        from companion.perception.onnx_models import Detection
+
+        dets = self.frames.ground_truth(timestamp) or []
+        out = []
+        for x1, y1, x2, y2, score, label in dets:
+            name = self.labels[int(label)]
+            if self.wanted is None or name in self.wanted:
+                out.append(Detection((x1, y1, x2, y2), score, int(label), name))
+        return out

@@ -16,10 +16,12 @@ import numpy as np
 from companion.config import LoadedMission
 from companion.geometry import geodetic_to_ned
 
+from .obstacles import FIELDS_PER_OBSTACLE, MAX_OBSTACLES
 from .record import FlightRecord
 from .scenario import Scenario
 
-TRUTH_FIELDS = 15
+VEHICLE_TRUTH_FIELDS = 15
+TRUTH_FIELDS = VEHICLE_TRUTH_FIELDS + MAX_OBSTACLES * FIELDS_PER_OBSTACLE
 START_TIMEOUT_S = 20.0
 
 
@@ -34,13 +36,15 @@ class TruthSample:
     on_ground: bool
     armed: bool
     pad_ned: np.ndarray
+    obstacles: np.ndarray  # (MAX_OBSTACLES, 4): active, north, east, heading
 
 
 def read_truth(array) -> TruthSample:
     with array.get_lock():
         v = list(array[:])
+    obstacles = np.array(v[VEHICLE_TRUTH_FIELDS:]).reshape(MAX_OBSTACLES, FIELDS_PER_OBSTACLE)
     return TruthSample(v[0], np.array(v[1:4]), np.array(v[4:7]), v[7], v[8], v[9], v[10] > 0.5, v[11] > 0.5,
-                       np.array([v[12], v[13], 0.0]))
+                       np.array([v[12], v[13], 0.0]), obstacles)
 
 
 def _autopilot_main(scenario_json: str, pad_ned, pad_heading, start_ned, start_yaw, truth, pipe) -> None:

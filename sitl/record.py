@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.safety.overlap import pad_polygon_ne, polygons_overlap
+
 
 @dataclass
 class FlightRecord:
@@ -112,6 +114,40 @@ class FlightRecord:
         if not m.any():
             return math.nan
         return float(np.sqrt(np.mean(tr[m, 4] ** 2 + tr[m, 5] ** 2)))
+
+    def obstacle_footprints(self, row: list) -> list[np.ndarray | None]:
+        """True ground footprints (4, 2) of the obstacles in one logged row (None: not there)."""
+        from .obstacles import footprint_corners
+
+        return [footprint_corners(st[1:3], st[3], size) if st[0] > 0.5 else None
+                for st, size in zip(row, self.raw.get("obstacle_sizes", []))]
+
+    def obstacle_entries(self, pad_size_m: float, margin_m: float) -> list[float | None]:
+        """For each obstacle, when its true footprint first came within the margin of the pad."""
+        area = self._pad_area(pad_size_m, margin_m)
+        first: list[float | None] = [None] * len(self.raw.get("obstacle_sizes", []))
+        for t, row in self.raw.get("obstacles", []):
+            for i, fp in enumerate(self.obstacle_footprints(row)):
+                if first[i] is None and fp is not None and polygons_overlap(fp, area):
+                    first[i] = t
+        return first
+
+    def obstacles_inside_margin_at_touchdown(self, pad_size_m: float, margin_m: float) -> list[int]:
+        td = self.touchdown
+        if td is None:
+            return []
+        area = self._pad_area(pad_size_m, margin_m)
+        return [i for i, fp in enumerate(self.obstacle_footprints(td.get("obstacles", [])))
+                if fp is not None and polygons_overlap(fp, area)]
+
+    def _pad_area(self, pad_size_m: float, margin_m: float) -> np.ndarray:
+        return pad_polygon_ne(self.raw["pad_ned"], self.raw["pad_heading_rad"], pad_size_m, margin_m)
+
+    def descent_stopped_after(self, t: float, max_down_m_s: float = 0.1) -> float | None:
+        """The first time at or after t at which the true descent rate is below max_down_m_s."""
+        tr = self.trajectory()
+        later = tr[(tr[:, 0] >= t) & (tr[:, 6] < max_down_m_s)]
+        return float(later[0, 0]) if len(later) else None
 
     def time_of_mode(self, mode: str, cause: str | None = None) -> float | None:
         for t, m, c in self.mode_changes():

@@ -18,6 +18,8 @@ from companion.camera import CameraModel
 from companion.geometry import camera_rotation_in_body, rot_ned_from_body
 from companion.pads import ArucoPadGeometry
 
+from .obstacles import obstacle_texture
+
 PAD_TEXTURE_PX_PER_M = 1800.0
 GROUND_HALF_SIZE_M = 60.0
 GROUND_PX_PER_M = 12.0
@@ -78,7 +80,9 @@ def render_planar_target(camera: CameraModel, lens: LensDistortion, texture: np.
 
 
 class SceneRenderer:
-    def __init__(self, camera: CameraModel, pad: ArucoPadGeometry, pad_ned, pad_heading_rad: float, seed: int = 0):
+    def __init__(self, camera: CameraModel, pad: ArucoPadGeometry, pad_ned, pad_heading_rad: float, seed: int = 0,
+                 obstacles=()):
+        """obstacles: the scenario's SimObstacle list (drawn where render() is told they are)."""
         self.camera = camera
         self.pad = pad
         self.pad_ned = np.array([pad_ned[0], pad_ned[1], 0.0])
@@ -91,6 +95,9 @@ class SceneRenderer:
             self.pad_levels.append(cv2.pyrDown(self.pad_levels[-1]))
         self.ground = _ground_texture(np.random.default_rng(seed))
         self.lens = LensDistortion(camera)
+        rng = np.random.default_rng(seed + 11)
+        self.obstacles = list(obstacles)
+        self.obstacle_textures = [obstacle_texture(o, rng) for o in self.obstacles]
 
     def _plane_homography(self, pose: CameraPose, origin_ned, ex, ey, plane_from_tex: np.ndarray) -> np.ndarray:
         """Homography from texture pixels to ideal image pixels for a plane origin + x*ex + y*ey."""
@@ -98,8 +105,9 @@ class SceneRenderer:
         cols = np.column_stack([r @ ex, r @ ey, r @ (np.asarray(origin_ned) - c)])
         return self.camera.matrix @ cols @ plane_from_tex
 
-    def render(self, pose: CameraPose, pad_ned=None) -> np.ndarray:
-        """The view from `pose`; pad_ned: where the pad is now, if it moves."""
+    def render(self, pose: CameraPose, pad_ned=None, obstacles: np.ndarray | None = None) -> np.ndarray:
+        """The view from `pose`; pad_ned: where the pad is now, if it moves; obstacles: rows of
+        (active, north, east, heading) for the obstacles given at construction."""
         w, h = self.size
         pad_ned = self.pad_ned if pad_ned is None else np.array([pad_ned[0], pad_ned[1], 0.0])
         # ground: texture pixel (u, v) -> north = (v - half) / k... with +north up in the texture
@@ -120,4 +128,29 @@ class SceneRenderer:
         ch, sh = math.cos(self.pad_heading), math.sin(self.pad_heading)
         hp = self._plane_homography(pose, pad_ned, np.array([ch, sh, 0.0]), np.array([-sh, ch, 0.0]), pad_from_tex)
         cv2.warpPerspective(tex, hp, (w, h), dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)
+        if obstacles is not None:
+            for o, tex_o, st in zip(self.obstacles, self.obstacle_textures, obstacles):
+                if st[0] > 0.5:
+                    self._draw_flat(img, pose, tex_o, o.size, st[1:3], st[3])
         return self.lens.apply(img)
+
+    def _draw_flat(self, img, pose: CameraPose, tex: np.ndarray, size, centre_ne, heading: float) -> None:
+        """A texture lying flat on the ground: rows along the heading (row 0 at the front)."""
+        length, width = size
+        rows, cols = tex.shape[:2]
+        # texture (col, row) -> ground: front-left corner + col * across + row * back
+        c, s = math.cos(heading), math.sin(heading)
+        along, across = np.array([c, s, 0.0]), np.array([-s, c, 0.0])
+        origin = np.array([centre_ne[0], centre_ne[1], 0.0]) + along * length / 2 - across * width / 2
+        dist = float(np.linalg.norm(origin - pose.position_ned))
+        if dist > 200:
+            return
+        from_tex = np.diag([width / cols, length / rows, 1.0])
+        h = self._plane_homography(pose, origin, across, -along, from_tex)
+        if self.camera.fx / max(dist, 0.05) * width / cols < 0.5:
+            # Seen from afar: shrink first so the warp does not alias the photograph.
+            k = max(self.camera.fx / max(dist, 0.05) * width / cols, 0.02)
+            small = cv2.resize(tex, (max(int(cols * k * 2), 2), max(int(rows * k * 2), 2)), interpolation=cv2.INTER_AREA)
+            h = h @ np.diag([cols / small.shape[1], rows / small.shape[0], 1.0])
+            tex = small
+        cv2.warpPerspective(tex, h, self.size, dst=img, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_TRANSPARENT)

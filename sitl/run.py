@@ -13,7 +13,7 @@ from companion.daemon import fly_landing
 from companion.landing.phases import LandingResult
 from companion.vehicle.mavsdk_link import MavsdkLink
 
-from .camera import SimulatedCamera
+from .camera import GroundTruthObstacleDetector, SimulatedCamera
 from .harness import SimulatedVehicle
 from .host import FreezeWatch, pin, split_cores
 from .record import FlightRecord
@@ -45,6 +45,7 @@ class SimOutcome:
             "time_per_phase_s": {k: round(v, 2) for k, v in r.time_per_phase().items()} if r else {},
             "phases": [t.phase.value for t in r.transitions] if r else [],
             "height_sources": r.height_sources if r else {},
+            "safety": r.safety if r else {},
         }
         out["autopilot"] = self.record.summary()
         return out
@@ -69,13 +70,16 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
     link = MavsdkLink(vehicle.url, loaded.mission.link)
     try:
         camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
-                                 loaded.mission.pad.aruco, scenario.camera, seed=scenario.seed).start()
+                                 loaded.mission.pad.aruco, scenario).start()
         pin(camera.pid, sim_cores)
         if on_started is not None:
             on_started(vehicle)
         await link.connect()
-        result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition, recorder, stop_requested),
-                                        scenario.time_limit_s)
+        obstacle_cfg = loaded.mission.safety.obstacles
+        detector = GroundTruthObstacleDetector(camera, set(obstacle_cfg.classes)) \
+            if obstacle_cfg.source == "ground_truth" else None
+        result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition, recorder,
+                                                    stop_requested, detector), scenario.time_limit_s)
         await asyncio.sleep(SETTLE_AFTER_LANDING_S)
     except asyncio.TimeoutError:
         error = f"scenario time limit of {scenario.time_limit_s:.0f} s reached"

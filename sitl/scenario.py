@@ -102,6 +102,56 @@ class PilotAction(Strict):
     set_mode: Literal["POSCTL", "ALTCTL", "HOLD", "LAND", "RTL"] = "POSCTL"
 
 
+class ObstacleWaypoint(Strict):
+    # Relative to the pad's true centre, metres.
+    north_m: float
+    east_m: float
+    wait_s: NonNegFloat = 0.0  # stands here this long before walking on
+
+
+OBSTACLE_DEFAULT_SIZE_M = {"person": (1.2, 1.2), "car": (4.4, 1.8), "box": (0.45, 0.45)}
+OBSTACLE_DEFAULT_LABEL = {"person": "person", "car": "car", "box": None}
+
+
+class SimObstacle(Strict):
+    # person: rendered from a real photograph (scikit-image's sample images), so that the real
+    # detector can be exercised; car and box: drawn. Seen from above, flat on the ground.
+    kind: Literal["person", "car", "box"]
+    # What the simulator's ground-truth detector reports it as; "none": no class covers it.
+    label: str | None = None
+    size_m: tuple[PositiveFloat, PositiveFloat] | None = None  # along its heading, across
+    heading_deg: float = 0.0
+    photo: Literal["astronaut", "camera"] = "camera"
+    path: tuple[ObstacleWaypoint, ...] = Field(min_length=1)
+    speed_m_s: PositiveFloat = 1.2
+    # It appears at the first waypoint once the vehicle's true height first drops below
+    # appears_below_height_m and (if given) appears_after_s have passed; neither: from the start.
+    appears_below_height_m: PositiveFloat | None = None
+    appears_after_s: NonNegFloat | None = None
+    # Gone after the last waypoint's wait (walked out of the scene); otherwise it stays there.
+    leaves: bool = False
+
+    @property
+    def size(self) -> tuple[float, float]:
+        return self.size_m or OBSTACLE_DEFAULT_SIZE_M[self.kind]
+
+    @property
+    def detector_label(self) -> str | None:
+        if self.label == "none":
+            return None
+        return self.label or OBSTACLE_DEFAULT_LABEL[self.kind]
+
+
+class SimDetector(Strict):
+    # The simulator's ground-truth obstacle detector (mission safety.obstacles.source:
+    # ground_truth): true boxes with pixel noise, dropped at random, plus random false alarms.
+    miss_probability: Annotated[float, Field(ge=0, lt=1)] = 0.0
+    false_alarms_per_frame: NonNegFloat = 0.0
+    box_noise_px: NonNegFloat = 2.0
+    # Fraction of an obstacle's box that must be inside the image for it to be reported.
+    min_visible_fraction: Annotated[float, Field(gt=0, le=1)] = 0.3
+
+
 class Autopilot(Strict):
     # PX4 COM_OF_LOSS_T and COM_OBL_RC_ACT (simplified to hold or land).
     offboard_loss_timeout_s: PositiveFloat = 1.0
@@ -143,6 +193,11 @@ class Scenario(Strict):
     camera: SimCamera = SimCamera()
     rangefinder: Rangefinder = Rangefinder()
     pilot: tuple[PilotAction, ...] = ()
+    obstacles: tuple[SimObstacle, ...] = Field(default=(), max_length=8)
+    detector: SimDetector = SimDetector()
+    # Mission settings this scenario runs the companion with (section.field=value, as --set),
+    # e.g. the simulator's ground-truth obstacle detector; `--set` on the command line wins.
+    mission_overrides: tuple[str, ...] = ()
     autopilot: Autopilot = Autopilot()
     airframe: Airframe = Airframe()
 

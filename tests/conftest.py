@@ -16,11 +16,18 @@ def demo_mission():
     return load_mission(DEMO_MISSION)
 
 
-def fly(scenario_name: str, mission=None, safety=None, on_started=None):
-    """One full simulated landing through MAVSDK against the fake autopilot."""
-    loaded = mission or load_mission(DEMO_MISSION)
+def fly(scenario_name: str, mission=None, safety=None, on_started=None, overrides=()):
+    """One full simulated landing through MAVSDK against the fake autopilot (the demo mission
+    with the scenario's own mission settings, then `overrides`, unless a mission is given)."""
     scenario, path = load_scenario(scenario_name)
+    loaded = mission or load_mission(DEMO_MISSION, [*scenario.mission_overrides, *overrides])
     return asyncio.run(simulate(loaded, scenario, path, safety=safety, on_started=on_started))
+
+
+def load_mission_for(scenario_name: str, overrides=()):
+    """The demo mission as `companion sim --scenario NAME --set ...` loads it."""
+    scenario, _ = load_scenario(scenario_name)
+    return load_mission(DEMO_MISSION, [*scenario.mission_overrides, *overrides])
 
 
 def with_settings(loaded, **sections):

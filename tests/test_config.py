@@ -114,3 +114,34 @@ def test_sim_with_incomplete_mission_exits_2(tmp_path):
     assert proc.returncode == 2
     assert "pad.latitude_deg" in proc.stderr and str(bad) in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_safety_heights_must_be_ordered(tmp_path):
+    p = write(tmp_path, BASE + "safety: {safe_height_m: 2.0, last_look_height_m: 3.0}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_mission(p)
+    assert "safety" in str(exc.value) and "last_look_height_m" in str(exc.value)
+
+
+def test_obstacle_classes_must_be_classes_of_the_model(tmp_path):
+    from companion.daemon import make_obstacle_detector
+
+    p = write(tmp_path, BASE + "safety: {obstacles: {classes: [person, unicorn]}}\n")
+    with pytest.raises(ConfigError) as exc:
+        make_obstacle_detector(load_mission(p))
+    assert "safety.obstacles.classes" in str(exc.value) and "unicorn" in str(exc.value)
+
+
+def test_the_ground_truth_detector_is_refused_outside_the_simulator(tmp_path):
+    p = write(tmp_path, BASE + "safety: {obstacles: {source: ground_truth}}\n")
+    proc = subprocess.run([sys.executable, "-m", "companion", "run", "--mission", str(p), "--connect", "udpout://127.0.0.1:9"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    assert "safety.obstacles.source" in proc.stderr and "ground_truth" in proc.stderr
+
+
+def test_a_missing_obstacle_model_is_named_before_connecting(tmp_path):
+    p = write(tmp_path, BASE + "safety: {obstacles: {model: nowhere.onnx}}\n")
+    proc = subprocess.run([sys.executable, "-m", "companion", "run", "--mission", str(p), "--connect", "udpout://127.0.0.1:9"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "nowhere.onnx" in proc.stderr and "not found" in proc.stderr

@@ -88,3 +88,13 @@ def test_square_spiral_covers_the_search_area():
         return np.linalg.norm(p - (a + t * (b - a)))
 
     assert max(min(dist(p, a, b) for a, b in segs) for p in grid) <= 3.0 + 1e-9
+
+
+def test_long_status_texts_are_split_for_mavlink():
+    from companion.vehicle.mavsdk_link import split_status_text
+
+    text = "PL fallback: abort, pad not clear for 12 s (person #5 on the pad), not landing on it: hold"
+    parts = split_status_text(text)
+    assert len(parts) == 2 and all(len(p) <= 50 for p in parts)
+    assert " ".join(parts).replace(" ..", " ") == text
+    assert split_status_text("PL landed: ok") == ["PL landed: ok"]

@@ -26,9 +26,17 @@ def photo(name):
     return img
 
 
+@pytest.fixture(scope="module")
+def detector_416():
+    return OnnxDetector(DEFAULT_OBSTACLE_MODEL, load_labels(DEFAULT_OBSTACLE_LABELS), input_size=416)
+
+
+@pytest.mark.parametrize("size", [320, 416])
 @pytest.mark.parametrize("name, label", [("astronaut.png", "person"), ("camera.png", "person"), ("chelsea.png", "cat")])
-def test_finds_the_subject_of_real_photographs(detector, name, label):
-    dets = detector.detect(photo(name))
+def test_finds_the_subject_of_real_photographs(detector, detector_416, size, name, label):
+    det = detector if size == 320 else detector_416
+    assert det.input_size == size
+    dets = det.detect(photo(name))
     assert dets and dets[0].label == label, [(d.label, round(d.score, 2)) for d in dets]
     x1, y1, x2, y2 = dets[0].box
     h, w = photo(name).shape[:2]
@@ -58,6 +66,8 @@ def test_bad_model_files_are_clear_errors(tmp_path):
         OnnxDetector(junk, labels)
     with pytest.raises(ModelFileError, match=r"expected \{.*found"):
         OnnxDetector(DEFAULT_OBSTACLE_MODEL, labels[:20])  # wrong class count for this model
+    with pytest.raises(ModelFileError, match="multiple of 32"):
+        OnnxDetector(DEFAULT_OBSTACLE_MODEL, labels, input_size=330)
 
 
 def test_bench_command_prints_every_stage(tmp_path):

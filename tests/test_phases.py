@@ -208,3 +208,101 @@ def test_pad_never_found_falls_back_after_the_search(demo_mission):
     assert phases(result) == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.FALLBACK]
     assert "not found" in result.reason
     assert math.isclose(link.sent[-1][1].down_m_s, 0.0, abs_tol=1e-9)
+
+
+class VerdictScript:
+    """A safety checker that answers whatever the test sets, and counts the questions."""
+
+    def __init__(self):
+        from companion.safety.checker import SafetyVerdict
+
+        self.verdict = SafetyVerdict(True)
+        self.asked = 0
+
+    def assess(self, now, height):
+        self.asked += 1
+        return self.verdict
+
+
+def test_a_safety_hold_that_times_out_never_lands_on_the_obstacle(demo_mission):
+    from companion.safety.checker import SafetyVerdict
+
+    link = FakeLink(start_ned=(0.0, 0.0, -6.0))
+    safety = VerdictScript()
+    m = mission(demo_mission, approach={"altitude_m": 6.0}, safety={"hold_timeout_s": 0.5, "safe_height_m": 4.0},
+                fallback="land")
+    machine = LandingStateMachine(m, link, ScriptedPipeline(), safety)
+
+    def on_transition(phase, reason):
+        if phase is Phase.CENTER_DESCEND:
+            safety.verdict = SafetyVerdict(False, "person #1 on the pad", cause="obstacle")
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert phases(result)[-2:] == [Phase.SAFETY_HOLD, Phase.FALLBACK]
+    assert "not landing on it" in result.transitions[-1].reason
+    assert link.handovers == ["HOLD"]  # the mission's fallback is LAND: not onto the person
+    assert any("person #1" in t for t in link.texts)
+
+
+def test_a_safety_abort_goes_where_the_mission_says(demo_mission):
+    from companion.safety.checker import SafetyVerdict
+
+    link = FakeLink(start_ned=(0.0, 0.0, -6.0))
+    safety = VerdictScript()
+    safety.verdict = SafetyVerdict(False, "pad occluded (12% of it covered)", cause="occlusion")
+    m = mission(demo_mission, approach={"altitude_m": 6.0}, safety={"hold_timeout_s": 0.5, "abort_to": "rtl"})
+    result = run(LandingStateMachine(m, link, ScriptedPipeline(), safety))
+    assert result.outcome is Phase.FALLBACK and link.handovers == ["RETURN_TO_LAUNCH"]
+
+
+def test_the_safety_hold_climbs_to_the_safe_height(demo_mission):
+    from companion.safety.checker import SafetyVerdict
+
+    link = FakeLink(start_ned=(0.0, 0.0, -3.0))
+    safety = VerdictScript()
+    m = mission(demo_mission, approach={"altitude_m": 3.0}, safety={"hold_timeout_s": 3.0, "safe_height_m": 4.0})
+    machine = LandingStateMachine(m, link, ScriptedPipeline(), safety)
+
+    def on_transition(phase, reason):
+        if phase is Phase.CENTER_DESCEND and not machine.holds:
+            safety.verdict = SafetyVerdict(False, "box", cause="occlusion")
+        if phase is Phase.FALLBACK:
+            assert -link.pos[2] > 3.8  # climbed from below 3 m to 4 m before the abort
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert Phase.SAFETY_HOLD in phases(result) and result.outcome is Phase.FALLBACK
+
+
+def test_no_recent_evidence_pauses_the_descent_without_a_hold(demo_mission):
+    from companion.safety.checker import SafetyVerdict
+
+    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
+    safety = VerdictScript()
+    safety.verdict = SafetyVerdict(False, "no recent view of the pad", blocked=False, cause="no_evidence")
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, descent={"timeout_s": 1.0}, retry={"max_retries": 0})
+    result = run(LandingStateMachine(m, link, ScriptedPipeline(), safety))
+    assert Phase.SAFETY_HOLD not in phases(result)
+    assert result.outcome is Phase.FALLBACK  # the descent phase timed out, never having descended
+    descending = [sp for t, sp in link.sent if sp.down_m_s > 0.01]
+    assert not descending and -link.pos[2] > 3.9
+
+
+def test_something_seen_during_touchdown_climbs_out(demo_mission):
+    from companion.safety.checker import SafetyVerdict
+
+    link = FakeLink(start_ned=(0.0, 0.0, -3.0))
+    safety = VerdictScript()
+    m = mission(demo_mission, approach={"altitude_m": 3.0}, safety={"hold_timeout_s": 0.3},
+                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    machine = LandingStateMachine(m, link, ScriptedPipeline(), safety)
+
+    def on_transition(phase, reason):
+        if phase is Phase.TOUCHDOWN:
+            safety.verdict = SafetyVerdict(False, "dog #4 on the pad", cause="obstacle")
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert phases(result)[-3:] == [Phase.TOUCHDOWN, Phase.SAFETY_HOLD, Phase.FALLBACK]
+    assert link.telemetry.armed  # never touched down

@@ -81,6 +81,8 @@ class LandingResult:
     ended_t: float
     # Which source gave the height above the pad, per measurement (PnP, similar triangles, rangefinder).
     height_sources: dict[str, int] = field(default_factory=dict)
+    # What the safety checker saw (obstacle tracks and their closest approach), where it says.
+    safety: dict = field(default_factory=dict)
 
     @property
     def landed(self) -> bool:
@@ -119,15 +121,18 @@ class _Context:
     waypoint_index: int = 0
     settled_since: float | None = None
     clear_since: float | None = None
+    last_reason: str = ""
     hold_position: np.ndarray | None = None
     target: np.ndarray | None = None
 
 
 class LandingStateMachine:
     def __init__(self, loaded: LoadedMission, link, pipeline: PerceptionPipeline,
-                 safety: SafetyChecker | None = None, on_transition=None, recorder=None, stop_requested=None):
+                 safety: SafetyChecker | None = None, on_transition=None, recorder=None, stop_requested=None,
+                 watchers=()):
         """stop_requested: an asyncio.Event; once set (SIGTERM), the vehicle is handed to the
-        mission's fallback and the landing ends."""
+        mission's fallback and the landing ends. watchers: other perception tasks (obstacles)
+        whose failure (their .error) is an internal failure of the landing."""
         self.loaded = loaded
         self.m = loaded.mission
         self.vehicle = loaded.vehicle
@@ -137,6 +142,7 @@ class LandingStateMachine:
         self.on_transition = on_transition
         self.recorder = recorder
         self.stop_requested = stop_requested
+        self.watchers = tuple(watchers)
         self.centering = CenteringController(self.m.descent, self.vehicle)
         self.phase = Phase.IDLE
         self.ctx = _Context()
@@ -275,7 +281,12 @@ class LandingStateMachine:
     async def switch_to_safety_hold(self, reason: str) -> bool:
         self.holds += 1
         self._enter(Phase.SAFETY_HOLD, reason, "warning")
-        self.ctx.hold_position = self.position()
+        # Stop where we are; below the safe height, climb to it (out of reach, a wider view).
+        pos = self.position()
+        est = self.pipeline.estimate
+        ground = est.position_ned[2] if est is not None else self.ground_down_m
+        pos[2] = min(pos[2], ground - self.m.safety.safe_height_m)
+        self.ctx.hold_position = pos
         return True
 
     async def switch_to_retry_climb(self, reason: str) -> bool:
@@ -308,9 +319,11 @@ class LandingStateMachine:
         await self.link.release()
         return True
 
-    async def switch_to_fallback(self, reason: str) -> bool:
-        mode = FALLBACK_MODES[self.m.fallback]
-        self._enter(Phase.FALLBACK, f"{reason}: {self.m.fallback}", "warning")
+    async def switch_to_fallback(self, reason: str, action: str | None = None) -> bool:
+        """Hand the vehicle to the mission's fallback (or `action`: land, hold, rtl)."""
+        action = action or self.m.fallback
+        mode = FALLBACK_MODES[action]
+        self._enter(Phase.FALLBACK, f"{reason}: {action}", "warning")
         self.reason = reason
         try:
             await self.link.hand_over(mode)
@@ -409,8 +422,8 @@ class LandingStateMachine:
             await self.switch_to_retry_climb(f"pad lost for > {d.target_lost_timeout_s} s at {height:.1f} m")
             return
         verdict = self.safety.assess(self.now(), height)
-        if not verdict.clear:
-            await self.switch_to_safety_hold(f"pad not clear: {verdict.reason}")
+        if verdict.hold:
+            await self.switch_to_safety_hold(verdict.reason)
             return
         if await self._phase_timeout(d.timeout_s):
             return
@@ -421,7 +434,7 @@ class LandingStateMachine:
         centred = self.centering.inside_cone(error, height)
         certain = est.horizontal_sigma_m < self.centering.cone_radius(height)
         recent = blind or est.age(self.now()) < d.max_estimate_age_s
-        if height < self.m.touchdown.commit_height_m and centred:
+        if height < self.m.touchdown.commit_height_m and centred and verdict.clear:
             # Commit only if, drifting as it is now, the vehicle would still touch down centred:
             # gusts move it during the last half metre too.
             t_go = height / self.m.touchdown.speed_m_s
@@ -429,7 +442,8 @@ class LandingStateMachine:
             if self.centering.inside_cone(error - drift, height):
                 await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off")
                 return
-        vz = self.centering.descent_speed(height) if (centred and certain and recent) else 0.0
+        # No recent evidence that the pad is clear pauses the descent (the hold follows if it lasts).
+        vz = self.centering.descent_speed(height) if (centred and certain and recent and verdict.clear) else 0.0
         await self.send(np.array([vel_h[0], vel_h[1], vz]), math.degrees(est.heading))
 
     async def run_state_safety_hold(self) -> None:
@@ -444,8 +458,13 @@ class LandingStateMachine:
                 return
         else:
             self.ctx.clear_since = None
+            self.ctx.last_reason = verdict.reason
         if self._timed_out(s.hold_timeout_s):
-            await self.switch_to_fallback(f"pad not clear for {s.hold_timeout_s:.0f} s ({verdict.reason})")
+            action = self.m.fallback if s.abort_to == "fallback" else s.abort_to
+            why = f"abort, pad not clear for {s.hold_timeout_s:g} s ({self.ctx.last_reason})"
+            if action == "land":
+                action, why = "hold", why + ", not landing on it"
+            await self.switch_to_fallback(why, action)
             return
         pos = self.position()
         est = self.pipeline.estimate
@@ -479,6 +498,11 @@ class LandingStateMachine:
         est = self.pipeline.estimate
         pos = self.position()
         height = self.height_above_pad()
+        verdict = self.safety.assess(self.now(), height)
+        if verdict.hold and verdict.cause != "no_evidence":
+            # Something seen on the pad in the last half metre still counts: climb out.
+            await self.switch_to_safety_hold(verdict.reason)
+            return
         error = est.position_ned[:2] - pos[:2]
         vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
         # A gust that pushes the vehicle well off the pad pauses the final descent until it is
@@ -527,8 +551,9 @@ class LandingStateMachine:
                     await self.switch_to_fallback("companion asked to stop")
                     break
                 try:
-                    if self.pipeline.error is not None:
-                        raise RuntimeError(f"perception failed: {self.pipeline.error}")
+                    for part in (self.pipeline, *self.watchers):
+                        if part.error is not None:
+                            raise RuntimeError(f"perception failed: {part.error}")
                     if self._link_lost():
                         raise RuntimeError("telemetry lost")
                     await self.RUNNERS[self.phase]()
@@ -542,5 +567,7 @@ class LandingStateMachine:
         if self._status_tasks:
             await asyncio.wait(list(self._status_tasks), timeout=1.0)
         last = self.transitions[-1] if self.transitions else Transition(self.now(), self.phase, "")
+        summary = getattr(self.safety, "summary", None)
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
-                             self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})))
+                             self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
+                             summary() if summary is not None else {})

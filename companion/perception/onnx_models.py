@@ -15,6 +15,8 @@ import onnxruntime as ort
 from ..errors import ModelFileError
 
 LETTERBOX_FILL = 0
+# The shipped NanoDet-m has a free input size; 320 keeps it within the per-frame budget.
+DEFAULT_INPUT_SIZE = 320
 
 
 @dataclass(frozen=True)
@@ -125,10 +127,14 @@ class NanoDetDecoder:
 
 
 class OnnxDetector:
-    """A detector model with its decoder: an image in, detections of the wanted labels out."""
+    """A detector model with its decoder: an image in, detections of the wanted labels out.
+
+    A model with a fixed input size runs at that size; one with a free size (symbolic height
+    and width, as the shipped NanoDet-m) runs at input_size."""
 
     def __init__(self, path: Path, labels: list[str], decoder_name: str = "nanodet", threads: int = 2,
-                 score_threshold: float = 0.35, iou_threshold: float = 0.5, wanted: set[str] | None = None):
+                 score_threshold: float = 0.35, iou_threshold: float = 0.5, wanted: set[str] | None = None,
+                 input_size: int = DEFAULT_INPUT_SIZE):
         self.path = Path(path)
         self.labels = labels
         self.score_threshold = score_threshold
@@ -137,19 +143,26 @@ class OnnxDetector:
         self.session = open_session(self.path, threads)
         inp = self.session.get_inputs()[0]
         self.input_name = inp.name
-        shape = tuple(inp.shape)
-        if len(shape) != 4 or shape[1] != 3 or shape[2] != shape[3] or not isinstance(shape[2], int):
-            raise ModelFileError(f"{self.path}: expected an input of shape [1, 3, S, S], found {list(shape)}")
+        shape = list(inp.shape)
+        if len(shape) != 4 or shape[1] != 3:
+            raise ModelFileError(f"{self.path}: expected an input of shape [1, 3, S, S], found {shape}")
+        fixed = [d for d in shape[2:] if isinstance(d, int)]
+        if len(fixed) == 2 and fixed[0] != fixed[1]:
+            raise ModelFileError(f"{self.path}: expected a square input [1, 3, S, S], found {shape}")
+        size = fixed[0] if fixed else input_size
+        if not fixed and size % 32:
+            raise ModelFileError(f"{self.path}: input size {size} must be a multiple of 32 for this model")
         if decoder_name != "nanodet":
             raise ModelFileError(f"{self.path}: unknown decoder {decoder_name!r} (known: nanodet)")
-        self.decoder = NanoDetDecoder(shape[2])
+        self.decoder = NanoDetDecoder(size)
+        self.input_size = size
         found = {o.name: tuple(o.shape) for o in self.session.get_outputs()}
         expected = self.decoder.expected_outputs(len(labels))
-        if found != expected:
+        if not _shapes_match(found, expected):
             raise ModelFileError(f"{self.path}: outputs do not match the {decoder_name} decoder with {len(labels)} "
                                  f"labels: expected {expected}, found {found}")
 
-    def detect(self, image_bgr: np.ndarray) -> list[Detection]:
+    def detect(self, image_bgr: np.ndarray, timestamp: float | None = None) -> list[Detection]:
         if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
             raise ValueError(f"expected an HxWx3 uint8 BGR frame, got {image_bgr.shape} {image_bgr.dtype}")
         canvas, lb = letterbox(image_bgr, self.decoder.size)
@@ -166,8 +179,19 @@ class OnnxDetector:
         return sorted(out, key=lambda d: -d.score)
 
 
+def _shapes_match(found: dict[str, tuple], expected: dict[str, tuple]) -> bool:
+    """Same names, and the same sizes wherever the model's own dimension is fixed."""
+    if set(found) != set(expected):
+        return False
+    for name, shape in found.items():
+        want = expected[name]
+        if len(shape) != len(want) or any(isinstance(a, int) and a != b for a, b in zip(shape, want)):
+            return False
+    return True
+
+
 MODEL_DIR = Path(__file__).resolve().parents[2] / "models" / "obstacle"
-DEFAULT_OBSTACLE_MODEL = MODEL_DIR / "nanodet-m-416.onnx"
+DEFAULT_OBSTACLE_MODEL = MODEL_DIR / "nanodet-m.onnx"
 DEFAULT_OBSTACLE_LABELS = MODEL_DIR / "coco_labels.txt"
 
 

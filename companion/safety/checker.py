@@ -12,9 +12,17 @@ from typing import Protocol
 
 @dataclass(frozen=True)
 class SafetyVerdict:
+    """clear: the descent may go on. hold: go into the safety hold now (by default, whenever
+    not clear); a verdict that is neither (no recent evidence yet) pauses the descent."""
+
     clear: bool
     reason: str = ""
-    confidence: float = 1.0
+    blocked: bool | None = None
+    cause: str = ""  # obstacle, predicted, occlusion, no_evidence, traffic, scripted
+
+    @property
+    def hold(self) -> bool:
+        return (not self.clear) if self.blocked is None else self.blocked
 
 
 CLEAR = SafetyVerdict(True)

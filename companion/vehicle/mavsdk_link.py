@@ -314,7 +314,26 @@ class MavsdkLink:
         await self._action.disarm()
 
     async def status_text(self, text: str, severity: str = "info") -> None:
+        """One STATUSTEXT, or a few where the text is longer than MAVLink's 50 characters."""
         try:
-            await self._status.send_status_text(SEVERITY[severity], text[:STATUSTEXT_MAX_CHARS])
+            for part in split_status_text(text):
+                await self._status.send_status_text(SEVERITY[severity], part)
         except Exception as exc:
             log.warning("STATUSTEXT not sent: %s", exc)
+
+
+def split_status_text(text: str, limit: int = STATUSTEXT_MAX_CHARS, max_parts: int = 3) -> list[str]:
+    """Split at word boundaries into pieces of at most `limit` characters; continued pieces
+    start with '..' so a ground station's log reads as one message."""
+    words, parts, line = text.split(), [], ""
+    for w in words:
+        candidate = f"{line} {w}" if line else w
+        if len(candidate) <= limit:
+            line = candidate
+            continue
+        if line:
+            parts.append(line)
+        line = (".." + w)[:limit]
+    if line:
+        parts.append(line)
+    return parts[:max_parts] or [""]

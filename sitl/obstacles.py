@@ -1,0 +1,171 @@
+"""Obstacles in the simulated world: where they are (scripted paths), what they look like (real
+photographs of people, drawn cars and boxes) and what a perfect detector would report.
+
+The fake autopilot's process moves them (it knows the vehicle's true height, which starts
+them) and publishes their places with the vehicle's truth; the camera process draws them and,
+for the ground-truth detector, projects their footprints into the image.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .scenario import SimDetector, SimObstacle
+
+MAX_OBSTACLES = 8
+FIELDS_PER_OBSTACLE = 4  # active, north, east, heading
+TEXTURE_PX_PER_M = 160.0
+FALSE_ALARM_LABEL = "person"
+
+
+class ObstacleWorld:
+    """Scripted motion of every obstacle, relative to the pad's true centre."""
+
+    def __init__(self, obstacles: tuple[SimObstacle, ...], pad_ne):
+        self.obstacles = obstacles
+        self.pad_ne = np.asarray(pad_ne, float)[:2]
+        self.started: list[float | None] = [None] * len(obstacles)
+        self.legs = [self._legs(o) for o in obstacles]
+
+    @staticmethod
+    def _legs(o: SimObstacle) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
+        """(start time, end time, from, to) of each wait and walk, relative to the appearance."""
+        out, t = [], 0.0
+        pts = [np.array([w.north_m, w.east_m]) for w in o.path]
+        for i, w in enumerate(o.path):
+            if w.wait_s > 0:
+                out.append((t, t + w.wait_s, pts[i], pts[i]))
+                t += w.wait_s
+            if i + 1 < len(pts):
+                dur = float(np.linalg.norm(pts[i + 1] - pts[i])) / o.speed_m_s
+                out.append((t, t + dur, pts[i], pts[i + 1]))
+                t += dur
+        return out
+
+    def step(self, t: float, height_m: float, since_start_s: float) -> None:
+        for i, o in enumerate(self.obstacles):
+            if self.started[i] is not None:
+                continue
+            low = o.appears_below_height_m is None or height_m < o.appears_below_height_m
+            late = o.appears_after_s is None or since_start_s >= o.appears_after_s
+            if low and late:
+                self.started[i] = t
+
+    def state(self, t: float) -> np.ndarray:
+        """(MAX_OBSTACLES, 4): active, north, east, heading (rad), in the simulator's NED frame."""
+        out = np.zeros((MAX_OBSTACLES, FIELDS_PER_OBSTACLE))
+        for i, o in enumerate(self.obstacles):
+            t0 = self.started[i]
+            if t0 is None:
+                continue
+            local = t - t0
+            legs = self.legs[i]
+            end = legs[-1][1] if legs else 0.0
+            if o.leaves and local > end:
+                continue
+            pos = np.array([o.path[-1].north_m, o.path[-1].east_m])
+            for a, b, p, q in legs:
+                if local <= b:
+                    pos = p + (q - p) * (0.0 if b <= a else (max(local, a) - a) / (b - a))
+                    break
+            out[i] = [1.0, *(self.pad_ne + pos), math.radians(o.heading_deg)]
+        return out
+
+
+def footprint_corners(centre_ne, heading: float, size: tuple[float, float]) -> np.ndarray:
+    """(4, 2) ground corners (north, east) of an obstacle: length along its heading, width across."""
+    c, s = math.cos(heading), math.sin(heading)
+    along, across = np.array([c, s]) * size[0] / 2, np.array([-s, c]) * size[1] / 2
+    centre = np.asarray(centre_ne, float)
+    return np.array([centre + along - across, centre + along + across, centre - along + across, centre - along - across])
+
+
+# ----------------------------------------------------------------------------- looks
+
+
+def _photo(name: str) -> np.ndarray:
+    import skimage  # the sample photographs ship inside scikit-image
+
+    path = Path(skimage.__file__).parent / "data" / f"{name}.png"
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise FileNotFoundError(f"{path}: scikit-image's sample photograph is missing")
+    return img
+
+
+def _car(length_px: int, width_px: int, rng: np.random.Generator) -> np.ndarray:
+    colour = [int(v) for v in rng.choice([(40, 40, 160), (170, 170, 175), (30, 30, 30), (150, 90, 30)])]
+    img = np.full((length_px, width_px, 3), 90, np.uint8)
+    cv2.rectangle(img, (2, 2), (width_px - 3, length_px - 3), colour, -1)
+    glass = (35, 30, 25)
+    cv2.rectangle(img, (int(0.12 * width_px), int(0.22 * length_px)), (int(0.88 * width_px), int(0.34 * length_px)), glass, -1)
+    cv2.rectangle(img, (int(0.14 * width_px), int(0.70 * length_px)), (int(0.86 * width_px), int(0.78 * length_px)), glass, -1)
+    return img
+
+
+def _box(side_px: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    img = np.zeros((side_px[0], side_px[1], 3), np.float32)
+    img[:] = (70, 130, 175)  # cardboard (BGR)
+    img += rng.normal(0, 6, img.shape)
+    w = max(side_px[1] // 8, 2)
+    c = side_px[1] // 2
+    img[:, c - w // 2:c + w // 2] = (150, 170, 180)  # packing tape
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def obstacle_texture(o: SimObstacle, rng: np.random.Generator) -> np.ndarray:
+    """The obstacle's look from above; rows run along its heading (row 0 at the front)."""
+    length, width = o.size
+    lp, wp = max(int(length * TEXTURE_PX_PER_M), 8), max(int(width * TEXTURE_PX_PER_M), 8)
+    if o.kind == "person":
+        return cv2.resize(_photo(o.photo), (wp, lp), interpolation=cv2.INTER_AREA)
+    if o.kind == "car":
+        return _car(lp, wp, rng)
+    return _box((lp, wp), rng)
+
+
+# ----------------------------------------------------------------------------- detector
+
+
+class GroundTruthDetections:
+    """What a detector that knows the truth reports for one frame, with the scenario's flaws."""
+
+    def __init__(self, obstacles: tuple[SimObstacle, ...], cfg: SimDetector, width: int, height: int, seed: int):
+        self.obstacles = obstacles
+        self.cfg = cfg
+        self.size = (width, height)
+        self.rng = np.random.default_rng(seed + 7)
+        self.labels = sorted({o.detector_label for o in obstacles if o.detector_label} | {FALSE_ALARM_LABEL})
+
+    def frame(self, states: np.ndarray, project) -> list[tuple[float, float, float, float, float, int]]:
+        """project: (N, 3) NED points -> (N, 2) pixels of this frame (NaN behind the camera).
+        Returns (x1, y1, x2, y2, score, label index) boxes."""
+        w, h = self.size
+        out = []
+        for o, st in zip(self.obstacles, states):
+            if st[0] < 0.5 or o.detector_label is None:
+                continue
+            corners = footprint_corners(st[1:3], st[3], o.size)
+            px = project(np.column_stack([corners, np.zeros(4)]))
+            if not np.all(np.isfinite(px)):
+                continue
+            x1, y1 = px.min(axis=0)
+            x2, y2 = px.max(axis=0)
+            area = (x2 - x1) * (y2 - y1)
+            cx1, cy1, cx2, cy2 = max(x1, 0), max(y1, 0), min(x2, w - 1), min(y2, h - 1)
+            if cx2 <= cx1 or cy2 <= cy1 or (cx2 - cx1) * (cy2 - cy1) < self.cfg.min_visible_fraction * area:
+                continue
+            if self.rng.random() < self.cfg.miss_probability:
+                continue
+            noise = self.rng.normal(0.0, self.cfg.box_noise_px, 4) if self.cfg.box_noise_px > 0 else np.zeros(4)
+            b = np.array([cx1, cy1, cx2, cy2]) + noise
+            out.append((*map(float, b), 0.9, self.labels.index(o.detector_label)))
+        for _ in range(self.rng.poisson(self.cfg.false_alarms_per_frame)):
+            bw, bh = self.rng.uniform(20, 120, 2)
+            x, y = self.rng.uniform(0, w - bw), self.rng.uniform(0, h - bh)
+            out.append((x, y, x + bw, y + bh, 0.5, self.labels.index(FALSE_ALARM_LABEL)))
+        return out

@@ -1,0 +1,84 @@
+"""Safety-aware landings in simulation: people, cars and boxes on and near the pad, seen by the
+simulator's ground-truth detector (the control logic) or by the shipped model (the real thing).
+The real MAVSDK against the fake autopilot; judged by the truth (obstacle footprints, the
+vehicle's true descent rate), never by what the companion believed."""
+
+import numpy as np
+
+from companion.landing.phases import Phase
+
+from .conftest import fly, load_mission_for
+from sitl.safety_study import safety_metrics
+
+
+def outcome_and_metrics(name, *overrides):
+    loaded = load_mission_for(name, overrides)
+    out = fly(name, mission=loaded)
+    m = safety_metrics(out, loaded)
+    r = out.result
+    t0 = r.started_t if r else 0.0
+    print(f"\n{name}: outcome={m.outcome} error={m.landing_error_m} holds={m.hold_reasons} "
+          f"entry={None if m.margin_entry_t is None else round(m.margin_entry_t - t0, 2)} s "
+          f"first hold={None if m.first_hold_t is None else round(m.first_hold_t - t0, 2)} s "
+          f"descent stopped {m.descent_stopped_after_entry_s} s after the entry; safety={r.safety if r else None}")
+    return out, m
+
+
+def height_at(out, t):
+    tr = out.record.trajectory()
+    return float(-tr[np.argmin(abs(tr[:, 0] - t)), 3])
+
+
+def test_a_person_walking_onto_the_pad_stops_the_descent_within_half_a_second():
+    out, m = outcome_and_metrics("person_walks_on")
+    assert m.margin_entry_t is not None
+    entry_height = height_at(out, m.margin_entry_t)
+    print(f"person entered the margin with the vehicle {entry_height:.1f} m above the pad")
+    assert 4.5 <= entry_height <= 7.5
+    assert m.descent_stopped_after_entry_s is not None and m.descent_stopped_after_entry_s <= 0.5
+    phases = [t.phase for t in out.result.transitions]
+    hold = phases.index(Phase.SAFETY_HOLD)
+    assert phases[hold + 1] is Phase.CENTER_DESCEND  # resumed once they had left
+    assert out.result.outcome is Phase.LANDED and m.landing_error_m <= 0.10
+    assert not m.touchdown_with_obstacle
+    assert any("person" in t for t in out.record.statustexts())
+
+
+def test_a_person_staying_on_the_pad_aborts_to_the_fallback_after_the_timeout():
+    out, m = outcome_and_metrics("person_stays")
+    r = out.result
+    assert r.outcome is Phase.FALLBACK and "abort" in r.transitions[-1].reason
+    hold = next(t for t in r.transitions if t.phase is Phase.SAFETY_HOLD)
+    assert r.transitions[-1].t - hold.t >= 12.0
+    assert out.record.touchdown is None
+    # The demo mission's fallback is LAND; the abort holds instead of landing on the person.
+    assert out.record.mode_changes()[-1][1] == "HOLD"
+    assert any("abort" in t for t in out.record.statustexts())
+
+
+def test_a_car_parked_1m_outside_the_margin_is_tracked_but_causes_no_hold():
+    out, m = outcome_and_metrics("car_parked")
+    assert out.result.outcome is Phase.LANDED and m.holds == 0
+    cars = [t for t in out.result.safety["tracks"].values() if t["label"] == "car"]
+    assert cars, out.result.safety  # it was seen: the absence of a hold means something
+    # Truth: 1.5 m from the pad's edge; the image box of a car seen askew (before the yaw
+    # alignment) grows its footprint, so the closest estimate is somewhat nearer.
+    assert min(c["closest_to_pad_m"] for c in cars) >= 0.3
+
+
+def test_an_unclassified_box_dropped_on_the_pad_holds_by_occlusion():
+    # The shipped model runs here too; no class of it covers a cardboard box.
+    out, m = outcome_and_metrics("box_dropped")
+    assert m.hold_reasons and "occluded" in m.hold_reasons[0]
+    assert m.first_hold_t >= m.margin_entry_t  # no hold before the box was there
+    assert m.descent_stopped_after_entry_s <= 1.0
+    assert out.result.outcome is Phase.LANDED and m.landing_error_m <= 0.10  # once it was picked up
+    assert not m.touchdown_with_obstacle
+
+
+def test_the_shipped_model_in_the_loop_sees_the_person_and_the_landing_stays_safe():
+    out, m = outcome_and_metrics("person_walks_on", "safety.obstacles.source=model")
+    people = [t for t in out.result.safety["tracks"].values() if t["label"] == "person"]
+    assert people, out.result.safety  # NanoDet found the person in the rendered photograph
+    assert m.holds >= 1 and not m.touchdown_with_obstacle
+    assert out.result.outcome is Phase.LANDED and m.landing_error_m <= 0.10
