@@ -83,10 +83,10 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
 
     stage("ArUco pad detection + PnP", lambda v: detector.detect(v[0], 0.0, gravity(v)), views)
     try:
-        from .perception.onnx_models import DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector, load_labels
-
-        obstacle = OnnxDetector(DEFAULT_OBSTACLE_MODEL, load_labels(DEFAULT_OBSTACLE_LABELS), threads=threads)
-        stage(f"obstacle detector (NanoDet-m 416, {threads} threads)", lambda v: obstacle.detect(v[0]), views[: max(5, frames // 4)])
+        obstacle = _obstacle_detector(loaded, threads)
+        stage(f"obstacle detector ({obstacle.input_size} px input, {threads} thr)", lambda v: obstacle.detect(v[0]),
+              views[: max(5, frames // 4)])
+        results.extend(_safety_stages(loaded, obstacle, max(8, frames // 2), repeats))
     except Exception as exc:  # the model is optional for the landing itself
         results.append(StageTiming(f"obstacle detector: unavailable ({exc})", math.nan, math.nan, math.nan, math.nan))
     observations = [(detector.detect(v[0], 0.0, gravity(v)), v[1]) for v in views]
@@ -100,14 +100,87 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
     return results
 
 
+# The safety budget is stated for a 640x480 frame: a 70 degree lens at that size.
+SAFETY_FRAME = (640, 480)
+SAFETY_HFOV_DEG = 70.0
+
+
+def _obstacle_detector(loaded: LoadedMission, threads: int):
+    from .daemon import make_obstacle_detector
+
+    cfg = loaded.mission.safety.obstacles
+    mission = loaded.mission.model_copy(update={"safety": loaded.mission.safety.model_copy(update={
+        "enabled": True, "obstacles": cfg.model_copy(update={"source": "model", "threads": threads})})})
+    return make_obstacle_detector(loaded.model_copy(update={"mission": mission}))
+
+
+def _safety_stages(loaded: LoadedMission, obstacle, frames: int, repeats: int) -> list[StageTiming]:
+    """Obstacle detection and every safety check, per 640x480 frame, on rendered descents with
+    a person walking past the pad and a box on it."""
+    from sitl.render import SceneRenderer, camera_pose
+    from sitl.scenario import ObstacleWaypoint, SimObstacle
+
+    from .config import CameraConfig, SafetyConfig
+    from .estimation.ground import GroundProjector
+    from .estimation.obstacle_tracks import GroundFootprint
+    from .pads import ArucoPadGeometry
+    from .perception.aruco_pad import ArucoPadDetector
+    from .safety.monitor import PadLook, PadSafetyMonitor
+    from .safety.occlusion import PadSurfaceCheck
+    from .safety.overlap import footprint_on_ground
+
+    w, h = SAFETY_FRAME
+    f = w / 2 / math.tan(math.radians(SAFETY_HFOV_DEG / 2))
+    cam = CameraModel.from_config(CameraConfig(image_size=(w, h), camera_matrix=((f, 0, w / 2), (0, f, h / 2), (0, 0, 1))))
+    pad = ArucoPadGeometry.from_config(loaded.mission.pad.aruco)
+    mount = loaded.vehicle.camera_mount
+    people = (SimObstacle(kind="person", path=(ObstacleWaypoint(north_m=1.5, east_m=1.0),)),
+              SimObstacle(kind="box", path=(ObstacleWaypoint(north_m=0.1, east_m=-0.2),)))
+    renderer = SceneRenderer(cam, pad, (0.0, 0.0), 0.0, seed=5, obstacles=people)
+    rng = np.random.default_rng(1)
+    views = []
+    for k, height in enumerate(np.linspace(8.0, 2.0, frames)):
+        pos = np.array([*rng.normal(0, 0.1, 2), -height])
+        state = np.array([[1.0, 1.5 - 0.05 * k, 1.0, 0.0], [1.0, 0.1, -0.2, 0.0]])
+        img = renderer.render(camera_pose(pos, 0.02, -0.02, 0.0, mount.offset_frd_m, mount.yaw_deg), None, state)
+        views.append((np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8), Pose(k / 15, pos, 0.02, -0.02, 0.0)))
+    pad_detector = ArucoPadDetector(pad, cam)
+    surface = PadSurfaceCheck(pad, cam)
+    projector = GroundProjector(cam, mount)
+    monitor = PadSafetyMonitor(SafetyConfig(), pad.size_m, lambda: (np.zeros(2), 0.0), True)
+    observations = [pad_detector.detect(v[0], 0.0) for v in views]
+
+    def safety_only(i, dets=None):
+        img, pose = views[i]
+        obs = observations[i]
+        rep = surface.check(img, obs) if obs is not None else None
+        monitor.add_look(PadLook(pose.t, obs is not None, float(img[::16, ::16].mean()), rep))
+        fps = [GroundFootprint(footprint_on_ground(d.box, lambda px: projector.to_ground(px, pose, 0.0)), d.label, d.score)
+               for d in (dets or [])]
+        view = projector.view_on_ground(pose, 0.0)
+        monitor.add_detections(pose.t, fps, None if view is None else (lambda ne: True))
+        return monitor.assess(pose.t, -pose.position_ned[2])
+
+    detections = [obstacle.detect(v[0]) for v in views]
+    idx = list(range(len(views)))
+    out = []
+    for name, fn in ((f"obstacle detector, {w}x{h} frame", lambda i: obstacle.detect(views[i][0])),
+                     ("safety checks (ground, tracks, surface, verdict)", lambda i: safety_only(i, detections[i])),
+                     (f"obstacle detection + safety checks, {w}x{h}", lambda i: safety_only(i, obstacle.detect(views[i][0])))):
+        t = _time(fn, idx, repeats)
+        t.stage = name
+        out.append(t)
+    return out
+
+
 def format_bench(results: list[StageTiming]) -> str:
-    lines = [f"{'stage':<48} {'median ms':>10} {'p99 ms':>8} {'FPS':>8} {'CPU ms/frame':>13}", "-" * 91]
+    lines = [f"{'stage':<50} {'median ms':>10} {'p99 ms':>8} {'FPS':>8} {'CPU ms/frame':>13}", "-" * 93]
     for r in results:
-        lines.append(f"{r.stage:<48} {r.median_ms:>10.2f} {r.p99_ms:>8.2f} {r.fps:>8.0f} {r.cpu_ms_per_frame:>13.2f}")
-    landing = [r for r in results if not r.stage.startswith("obstacle") and math.isfinite(r.median_ms)]
+        lines.append(f"{r.stage:<50} {r.median_ms:>10.2f} {r.p99_ms:>8.2f} {r.fps:>8.0f} {r.cpu_ms_per_frame:>13.2f}")
+    landing = [r for r in results if not r.stage.startswith(("obstacle", "safety")) and math.isfinite(r.median_ms)]
     total = sum(r.median_ms for r in landing)
-    lines.append("-" * 91)
-    lines.append(f"{'landing pipeline without obstacle detection':<48} {total:>10.2f} {'':>8} {1000 / total:>8.0f}")
+    lines.append("-" * 93)
+    lines.append(f"{'landing pipeline without obstacle detection':<50} {total:>10.2f} {'':>8} {1000 / total:>8.0f}")
     return "\n".join(lines)
 
 

@@ -165,6 +165,9 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
             click.echo("landing error: no touchdown")
         ap = summary["autopilot"]
         click.echo(f"flight record: {recorder.folder}")
+        holds = [t["reason"] for t in summary.get("transitions", []) if t["phase"] == "safety_hold"]
+        if summary["holds"]:
+            click.echo(f"safety holds: {summary['holds']} ({'; '.join(holds)})")
         click.echo(f"duration: {summary['duration_s']} s, retries: {summary['retries']}, longest setpoint gap in "
                    f"offboard: {ap['max_setpoint_gap_excluding_host_stalls_s'] * 1000:.0f} ms "
                    f"({ap['max_setpoint_gap_s'] * 1000:.0f} ms counting {ap['host_stalls']} freezes of this machine by its host)")

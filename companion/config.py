@@ -202,7 +202,9 @@ class ObstacleDetectorConfig(Strict):
     # ONNX file and its label file (one class name per line), relative to the mission file.
     model: str | None = None
     labels: str | None = None
-    format: Literal["nanodet"] = "nanodet"
+    # Export layout: nanodet (the shipped model), yolov8 / yolo11 (ultralytics, [1, 4+C, N]),
+    # yolov5 ([1, N, 5+C]), yolox ([1, N, 5+C], raw grid outputs).
+    format: Literal["nanodet", "yolov8", "yolo11", "yolov5", "yolox"] = "nanodet"
     # Network input side, pixels (a multiple of 32 for a model with a free input size).
     input_size: Annotated[int, Field(ge=64, le=1280, multiple_of=32)] = 320
     classes: tuple[str, ...] = DEFAULT_OBSTACLE_CLASSES

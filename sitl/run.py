@@ -44,6 +44,8 @@ class SimOutcome:
             "duration_s": round(r.ended_t - r.started_t, 2) if r else None,
             "time_per_phase_s": {k: round(v, 2) for k, v in r.time_per_phase().items()} if r else {},
             "phases": [t.phase.value for t in r.transitions] if r else [],
+            "transitions": [{"t": round(t.t - r.started_t, 2), "phase": t.phase.value, "reason": t.reason}
+                            for t in r.transitions] if r else [],
             "height_sources": r.height_sources if r else {},
             "safety": r.safety if r else {},
         }

@@ -1,6 +1,6 @@
 """ONNX models on onnxruntime: loading with clear errors, letterboxing, and one decoder per
-export format. Every learned detector of the product (obstacles now; pads and drones later)
-goes through here.
+export format (NanoDet, ultralytics YOLOv8 / YOLO11, YOLOv5, YOLOX). Every learned detector of
+the product (obstacles now; pads and drones later) goes through here.
 """
 
 from __future__ import annotations
@@ -40,12 +40,12 @@ class Letterbox:
         return out
 
 
-def letterbox(image: np.ndarray, size: int) -> tuple[np.ndarray, Letterbox]:
+def letterbox(image: np.ndarray, size: int, fill: int = LETTERBOX_FILL) -> tuple[np.ndarray, Letterbox]:
     """Resize keeping the aspect ratio into a size x size canvas, centred."""
     h, w = image.shape[:2]
     scale = min(size / w, size / h)
     nw, nh = int(round(w * scale)), int(round(h * scale))
-    canvas = np.full((size, size, 3), LETTERBOX_FILL, image.dtype)
+    canvas = np.full((size, size, 3), fill, image.dtype)
     px, py = (size - nw) // 2, (size - nh) // 2
     canvas[py:py + nh, px:px + nw] = cv2.resize(image, (nw, nh), interpolation=cv2.INTER_LINEAR)
     return canvas, Letterbox(scale, px, py)
@@ -80,13 +80,15 @@ class NanoDetDecoder:
     (left, top, right, bottom distances as distributions over 0..10 bins, times S)."""
 
     name = "nanodet"
+    fill = LETTERBOX_FILL
     BINS = 11
     STRIDES = (8, 16, 32)
     MEAN_BGR = np.array([103.53, 116.28, 123.675], np.float32)
     STD_BGR = np.array([57.375, 57.12, 58.395], np.float32)
 
-    def __init__(self, input_size: int):
+    def __init__(self, input_size: int, classes: int = 80):
         self.size = input_size
+        self.classes = classes
         self.centres = {}
         for s in self.STRIDES:
             n = input_size // s
@@ -98,6 +100,7 @@ class NanoDetDecoder:
         return x.transpose(2, 0, 1)[None]
 
     def expected_outputs(self, classes: int) -> dict[str, tuple]:
+        """Output name -> shape, as the model must declare them (checked on load)."""
         out = {}
         for s in self.STRIDES:
             n = (self.size // s) ** 2
@@ -126,6 +129,101 @@ class NanoDetDecoder:
         return np.concatenate(boxes), np.concatenate(scores), np.concatenate(ids)
 
 
+def _single_output(outputs: dict[str, np.ndarray]) -> np.ndarray:
+    (out,) = outputs.values()
+    return out[0]
+
+
+class UltralyticsDecoder:
+    """Ultralytics YOLOv8 / YOLO11 export: one output [1, 4 + C, N]; per anchor (cx, cy, w, h)
+    in input pixels and C class scores (sigmoid applied). RGB, 0..1, letterbox filled with 114."""
+
+    name = "yolov8"
+    fill = 114
+
+    def __init__(self, input_size: int, classes: int):
+        self.size = input_size
+        self.classes = classes
+
+    def preprocess(self, bgr_letterboxed: np.ndarray) -> np.ndarray:
+        return (bgr_letterboxed[..., ::-1].astype(np.float32) / 255.0).transpose(2, 0, 1)[None].copy()
+
+    def expected_outputs(self, classes: int) -> dict[str, tuple]:
+        return {"*": (1, 4 + classes, "N")}
+
+    def decode(self, outputs, score_thr):
+        out = _single_output(outputs).T  # [N, 4 + C]
+        return _xywh_scores(out[:, :4], out[:, 4:], score_thr)
+
+
+class Yolov5Decoder:
+    """YOLOv5 export: one output [1, N, 5 + C]; (cx, cy, w, h) in input pixels, objectness,
+    C class probabilities (sigmoid applied); score = objectness x class. RGB, 0..1, fill 114."""
+
+    name = "yolov5"
+    fill = 114
+
+    def __init__(self, input_size: int, classes: int):
+        self.size = input_size
+        self.classes = classes
+
+    preprocess = UltralyticsDecoder.preprocess
+
+    def expected_outputs(self, classes: int) -> dict[str, tuple]:
+        return {"*": (1, "N", 5 + classes)}
+
+    def decode(self, outputs, score_thr):
+        out = _single_output(outputs)
+        return _xywh_scores(out[:, :4], out[:, 5:] * out[:, 4:5], score_thr)
+
+
+class YoloxDecoder:
+    """YOLOX export (default, decode_in_inference off): one output [1, N, 5 + C] over the grids of
+    strides 8/16/32, row-major; raw box (x, y offsets in cells, log w, log h), objectness and
+    class scores (sigmoid applied); score = objectness x class. BGR, 0..255, fill 114."""
+
+    name = "yolox"
+    fill = 114
+    STRIDES = (8, 16, 32)
+
+    def __init__(self, input_size: int, classes: int):
+        self.size = input_size
+        self.classes = classes
+        grids, strides = [], []
+        for s in self.STRIDES:
+            n = input_size // s
+            rows, cols = np.divmod(np.arange(n * n), n)
+            grids.append(np.column_stack([cols, rows]))
+            strides.append(np.full(n * n, s))
+        self.grid = np.concatenate(grids).astype(np.float32)
+        self.stride = np.concatenate(strides).astype(np.float32)[:, None]
+
+    def preprocess(self, bgr_letterboxed: np.ndarray) -> np.ndarray:
+        return bgr_letterboxed.astype(np.float32).transpose(2, 0, 1)[None].copy()
+
+    def expected_outputs(self, classes: int) -> dict[str, tuple]:
+        return {"*": (1, len(self.grid), 5 + classes)}
+
+    def decode(self, outputs, score_thr):
+        out = _single_output(outputs)
+        xy = (out[:, :2] + self.grid) * self.stride
+        wh = np.exp(np.clip(out[:, 2:4], -10, 10)) * self.stride
+        return _xywh_scores(np.column_stack([xy, wh]), out[:, 5:] * out[:, 4:5], score_thr)
+
+
+def _xywh_scores(xywh: np.ndarray, scores: np.ndarray, score_thr: float):
+    best = scores.max(axis=1)
+    keep = best > score_thr
+    c = xywh[keep]
+    boxes = np.column_stack([c[:, 0] - c[:, 2] / 2, c[:, 1] - c[:, 3] / 2, c[:, 0] + c[:, 2] / 2, c[:, 1] + c[:, 3] / 2])
+    return boxes.astype(np.float32), best[keep].astype(np.float32), scores[keep].argmax(axis=1)
+
+
+DECODERS = {d.name: d for d in (NanoDetDecoder, UltralyticsDecoder, Yolov5Decoder, YoloxDecoder)}
+# Ultralytics YOLO11 exports have the same layout as YOLOv8's.
+DECODERS["yolo11"] = UltralyticsDecoder
+
+
 class OnnxDetector:
     """A detector model with its decoder: an image in, detections of the wanted labels out.
 
@@ -152,12 +250,14 @@ class OnnxDetector:
         size = fixed[0] if fixed else input_size
         if not fixed and size % 32:
             raise ModelFileError(f"{self.path}: input size {size} must be a multiple of 32 for this model")
-        if decoder_name != "nanodet":
-            raise ModelFileError(f"{self.path}: unknown decoder {decoder_name!r} (known: nanodet)")
-        self.decoder = NanoDetDecoder(size)
+        if decoder_name not in DECODERS:
+            raise ModelFileError(f"{self.path}: unknown format {decoder_name!r} (known: {', '.join(sorted(DECODERS))})")
+        self.decoder = DECODERS[decoder_name](size, len(labels))
         self.input_size = size
         found = {o.name: tuple(o.shape) for o in self.session.get_outputs()}
         expected = self.decoder.expected_outputs(len(labels))
+        if "*" in expected and len(found) == 1:
+            expected = {next(iter(found)): expected["*"]}
         if not _shapes_match(found, expected):
             raise ModelFileError(f"{self.path}: outputs do not match the {decoder_name} decoder with {len(labels)} "
                                  f"labels: expected {expected}, found {found}")
@@ -165,7 +265,7 @@ class OnnxDetector:
     def detect(self, image_bgr: np.ndarray, timestamp: float | None = None) -> list[Detection]:
         if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
             raise ValueError(f"expected an HxWx3 uint8 BGR frame, got {image_bgr.shape} {image_bgr.dtype}")
-        canvas, lb = letterbox(image_bgr, self.decoder.size)
+        canvas, lb = letterbox(image_bgr, self.decoder.size, self.decoder.fill)
         raw = self.session.run(None, {self.input_name: self.decoder.preprocess(canvas)})
         outputs = {o.name: r for o, r in zip(self.session.get_outputs(), raw)}
         boxes, scores, ids = self.decoder.decode(outputs, self.score_threshold)
@@ -185,7 +285,7 @@ def _shapes_match(found: dict[str, tuple], expected: dict[str, tuple]) -> bool:
         return False
     for name, shape in found.items():
         want = expected[name]
-        if len(shape) != len(want) or any(isinstance(a, int) and a != b for a, b in zip(shape, want)):
+        if len(shape) != len(want) or any(isinstance(a, int) and isinstance(b, int) and a != b for a, b in zip(shape, want)):
             return False
     return True
 
