@@ -78,7 +78,7 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, recor
 
     try:
         # Everything that can be wrong with the files, before anything touches the vehicle.
-        loaded = load_mission(mission_path, ["trigger.on=now"] if now else [])
+        loaded = load_mission(mission_path, ["trigger.when=now"] if now else [])
         obstacle_detector = make_obstacle_detector(loaded)
     except CompanionError as exc:
         _fail(exc)
@@ -408,3 +408,20 @@ def safety_study(ctx, mission_path, runs, seed, detector, json_out):
     if json_out:
         write_json(rows, Path(json_out))
         click.echo(f"wrote {json_out}")
+
+
+@main.command()
+@click.option("--out", type=click.Path(dir_okay=False), default=None, help="write here instead of printing")
+def reference(out):
+    """Print (or write) the configuration reference, generated from the schema."""
+    from .reference import reference_markdown
+
+    text = reference_markdown()
+    if out:
+        from pathlib import Path
+
+        Path(out).parent.mkdir(parents=True, exist_ok=True)
+        Path(out).write_text(text)
+        click.echo(f"wrote {out}")
+    else:
+        click.echo(text, nl=False)

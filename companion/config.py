@@ -22,7 +22,7 @@ NonNegFloat = Annotated[float, Field(ge=0)]
 
 class Strict(BaseModel):
     # Unknown keys are typos until proven otherwise.
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, use_attribute_docstrings=True)
 
 
 # --------------------------------------------------------------------------- camera
@@ -32,11 +32,15 @@ class CameraConfig(Strict):
     """Intrinsics and distortion of one camera, as written by `companion calibrate`."""
 
     model: Literal["pinhole"] = "pinhole"
+    """Projection model (OpenCV pinhole with distortion)."""
     image_size: tuple[Annotated[int, Field(gt=0)], Annotated[int, Field(gt=0)]]
+    """Width and height of the frames, pixels."""
     camera_matrix: tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
-    # OpenCV order: k1, k2, p1, p2[, k3[, k4, k5, k6]]
+    """Intrinsics [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], pixels."""
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    """OpenCV order: k1, k2, p1, p2[, k3[, k4, k5, k6]]"""
     rms_reprojection_error_px: NonNegFloat | None = None
+    """RMS reprojection error of the calibration that made this file."""
 
     @field_validator("camera_matrix")
     @classmethod
@@ -59,19 +63,25 @@ class CameraConfig(Strict):
 
 
 class CameraMount(Strict):
-    # Camera optical centre relative to the vehicle reference point, body FRD, metres.
     offset_frd_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    # Rotation of the camera about the down axis relative to "image top = vehicle nose".
+    """Camera optical centre relative to the vehicle reference point, body FRD, metres."""
     yaw_deg: float = 0.0
+    """Rotation of the camera about the down axis relative to "image top = vehicle nose"."""
 
 
 class VehicleConfig(Strict):
     name: str = "multicopter"
+    """Name of the airframe, for the records."""
     camera_mount: CameraMount = CameraMount()
+    """Where the downward camera sits and how it is turned."""
     max_horizontal_speed_m_s: PositiveFloat = 5.0
+    """Horizontal speed never commanded above."""
     max_climb_speed_m_s: PositiveFloat = 2.0
+    """Climb speed never commanded above."""
     max_descent_speed_m_s: PositiveFloat = 2.0
+    """Descent speed never commanded above."""
     max_yaw_rate_deg_s: PositiveFloat = 45.0
+    """Yaw rate never commanded above."""
 
 
 # --------------------------------------------------------------------------- mission
@@ -79,10 +89,13 @@ class VehicleConfig(Strict):
 
 class ArucoMarker(Strict):
     id: Annotated[int, Field(ge=0)]
-    # Marker centre on the pad: x toward the pad heading, y to its right, metres.
+    """Marker id in the pad's dictionary."""
     x_m: float
+    """Marker centre on the pad: x toward the pad heading, y to its right, metres."""
     y_m: float
+    """Marker centre, metres to the right of the pad centre (see x_m)."""
     size_m: PositiveFloat
+    """Side of the marker's black square, metres."""
 
 
 ARUCO_DICTIONARIES = (
@@ -93,10 +106,12 @@ ARUCO_DICTIONARIES = (
 
 class ArucoPadConfig(Strict):
     dictionary: Literal[ARUCO_DICTIONARIES] = "DICT_4X4_50"  # type: ignore[valid-type]
+    """OpenCV ArUco dictionary the markers come from."""
     size_m: PositiveFloat = 1.2
-    # Empty: the default layout (four corner markers as in seed 001, plus a small centre
-    # marker that keeps the pad in view for the last metre).
+    """Side of the square pad, metres (the printed sheet)."""
     markers: tuple[ArucoMarker, ...] = ()
+    """Empty: the default layout (four corner markers as in seed 001, plus a small centre marker that
+    keeps the pad in view for the last metre)."""
 
     @model_validator(mode="after")
     def _check_markers(self):
@@ -112,81 +127,110 @@ class ArucoPadConfig(Strict):
 
 class PadConfig(Strict):
     type: Literal["aruco"] = "aruco"
+    """Pad type: aruco (seed 001's four-marker pad, plus a centre marker)."""
     latitude_deg: Annotated[float, Field(ge=-90, le=90)]
+    """Surveyed pad centre, WGS84 latitude."""
     longitude_deg: Annotated[float, Field(ge=-180, le=180)]
-    # Heading of the pad's x axis, degrees from north; the vehicle lands facing it.
+    """Surveyed pad centre, WGS84 longitude."""
     heading_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
+    """Heading of the pad's x axis, degrees from north; the vehicle lands facing it."""
     aruco: ArucoPadConfig = ArucoPadConfig()
+    """The ArUco pad's layout (when type is aruco)."""
 
 
 class ApproachConfig(Strict):
-    # Height above home at which the vehicle flies to the pad and looks for it.
     altitude_m: Annotated[float, Field(gt=2, le=120)] = 20.0
+    """Height above home at which the vehicle flies to the pad and looks for it."""
     speed_m_s: PositiveFloat = 5.0
+    """Horizontal speed of the flight to the pad's coordinates."""
     acceptance_radius_m: PositiveFloat = 1.0
+    """Arrived when this close (horizontally) to the pad's coordinates."""
     timeout_s: PositiveFloat = 90.0
+    """Fallback if the pad's coordinates are not reached in this time."""
 
 
 class SearchConfig(Strict):
-    # Square spiral around the expected pad position.
     leg_spacing_m: PositiveFloat = 6.0
+    """Square spiral around the expected pad position."""
     max_radius_m: PositiveFloat = 24.0
+    """The spiral stops growing at this distance from the expected position."""
     speed_m_s: PositiveFloat = 3.0
+    """Horizontal speed along the spiral."""
 
 
 class AcquisitionConfig(Strict):
     confirm_detections: Annotated[int, Field(ge=1)] = 5
-    # Centred enough to start the yaw alignment: horizontal error, metres.
+    """Pad detections needed, after arriving, to believe the pad is there."""
     centre_radius_m: PositiveFloat = 1.5
+    """Centred enough to start the yaw alignment: horizontal error, metres."""
     timeout_s: PositiveFloat = 60.0
+    """Give up (fallback) if the pad is not found and centred in this time."""
     search: SearchConfig = SearchConfig()
+    """The search pattern flown while the pad is not in view."""
 
 
 class AlignmentConfig(Strict):
     tolerance_deg: PositiveFloat = 5.0
+    """Heading error to the pad's heading within which the vehicle is aligned."""
     timeout_s: PositiveFloat = 20.0
+    """Retry if not aligned within this time."""
 
 
 class PidConfig(Strict):
     kp: NonNegFloat = 1.5
+    """Proportional gain, (m/s) per metre of horizontal error."""
     ki: NonNegFloat = 0.2
+    """Integral gain, (m/s) per metre-second."""
     kd: NonNegFloat = 0.05
-    integral_limit: NonNegFloat = 0.6  # m/s contribution
+    """Derivative gain, (m/s) per (m/s)."""
+    integral_limit: NonNegFloat = 0.6
+    """m/s contribution"""
 
 
 class DescentConfig(Strict):
     pid: PidConfig = PidConfig()
-    # Descent speed = clamp(gain * height, min, max).
+    """Gains of the horizontal centering PID (seed 000 Eq. 4)."""
     speed_gain_per_s: PositiveFloat = 0.25
+    """Descent speed = clamp(gain * height, min, max)."""
     min_speed_m_s: PositiveFloat = 0.25
+    """Slowest descent (near the pad)."""
     max_speed_m_s: PositiveFloat = 1.5
-    # Allowed horizontal error to keep descending: radius_at_pad + slope * height.
+    """Fastest descent (high up)."""
     cone_radius_at_pad_m: PositiveFloat = 0.04
+    """Allowed horizontal error to keep descending: radius_at_pad + slope * height."""
     cone_slope: PositiveFloat = 0.08
-    # Horizontal speed limit = clamp(height * gain, min, max) near the pad.
+    """Growth of the allowed horizontal error per metre of height."""
     max_horizontal_speed_m_s: PositiveFloat = 2.5
+    """Horizontal speed limit = clamp(height * gain, min, max) near the pad."""
     target_lost_timeout_s: PositiveFloat = 1.5
-    # Below this height the pad may leave the view (camera offset, tilt). The pad does not move
-    # in the local frame, so there the last estimate stays usable for this long before the
-    # pad counts as lost.
+    """Pad unseen this long during the descent: retry climb."""
     blind_below_height_m: PositiveFloat = 1.0
+    """Below this height the pad may leave the view (camera offset, tilt). The pad does not move in the
+    local frame, so there the last estimate stays usable for this long before the pad counts as lost."""
     blind_estimate_max_age_s: PositiveFloat = 3.0
-    # The estimate must have been updated this recently to descend at all.
+    """How long the last estimate stays usable below blind_below_height_m."""
     max_estimate_age_s: PositiveFloat = 0.5
+    """The estimate must have been updated this recently to descend at all."""
     timeout_s: PositiveFloat = 120.0
+    """Retry if the descent has not reached the touchdown in this time."""
 
 
 class TouchdownConfig(Strict):
-    # Below this height above the pad the vehicle commits: final descent without vision.
     commit_height_m: PositiveFloat = 0.5
+    """Below this height above the pad the vehicle commits: final descent without vision."""
     speed_m_s: PositiveFloat = 0.8
+    """Descent speed of the final part."""
     timeout_s: PositiveFloat = 15.0
+    """Fallback if the autopilot has not reported landed in this time."""
 
 
 class RetryConfig(Strict):
     max_retries: Annotated[int, Field(ge=0, le=10)] = 2
+    """Retry climbs allowed before the fallback."""
     climb_to_height_m: PositiveFloat = 8.0
+    """Height above the pad to climb to before looking again."""
     timeout_s: PositiveFloat = 30.0
+    """Fallback if the climb takes longer than this."""
 
 
 # COCO names of the things a vehicle must not land on (the shipped model's label set).
@@ -195,56 +239,69 @@ DEFAULT_OBSTACLE_CLASSES = ("person", "bicycle", "car", "motorcycle", "bus", "tr
 
 
 class ObstacleDetectorConfig(Strict):
-    # model: an ONNX detector (the shipped NanoDet-m, COCO, unless `model` names another);
-    # none: no detector (occlusion and evidence checks still apply); ground_truth: the
-    # simulator's own detector (misses and false alarms per scenario), for `companion sim` only.
     source: Literal["model", "none", "ground_truth"] = "model"
-    # ONNX file and its label file (one class name per line), relative to the mission file.
+    """model: an ONNX detector (the shipped NanoDet-m, COCO, unless `model` names another); none: no
+    detector (occlusion and evidence checks still apply); ground_truth: the simulator's own detector
+    (misses and false alarms per scenario), for `companion sim` only."""
     model: str | None = None
+    """ONNX file and its label file (one class name per line), relative to the mission file."""
     labels: str | None = None
-    # Export layout: nanodet (the shipped model), yolov8 / yolo11 (ultralytics, [1, 4+C, N]),
-    # yolov5 ([1, N, 5+C]), yolox ([1, N, 5+C], raw grid outputs).
+    """Label file of the model (one class name per line); default: the shipped COCO labels."""
     format: Literal["nanodet", "yolov8", "yolo11", "yolov5", "yolox"] = "nanodet"
-    # Network input side, pixels (a multiple of 32 for a model with a free input size).
+    """Export layout: nanodet (the shipped model), yolov8 / yolo11 (ultralytics, [1, 4+C, N]), yolov5
+    ([1, N, 5+C]), yolox ([1, N, 5+C], raw grid outputs)."""
     input_size: Annotated[int, Field(ge=64, le=1280, multiple_of=32)] = 320
+    """Network input side, pixels (a multiple of 32 for a model with a free input size)."""
     classes: tuple[str, ...] = DEFAULT_OBSTACLE_CLASSES
+    """Detected classes that count as obstacles (names from the label file)."""
     score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.35
-    # Frames per second given to the detector (it runs beside the pad detector, on the newest frame).
+    """Detections scoring below this are ignored."""
     rate_hz: Annotated[float, Field(gt=0, le=60)] = 15.0
+    """Frames per second given to the detector (it runs beside the pad detector, on the newest frame)."""
     threads: Annotated[int, Field(ge=1, le=16)] = 2
+    """onnxruntime intra-op threads (capped at the cores this process may use)."""
 
 
 class SafetyConfig(Strict):
     enabled: bool = True
-    # Obstacles count when their ground footprint comes within this distance of the pad's edge.
+    """Check the pad for obstacles and occlusion at all (off: the pad is assumed clear)."""
     margin_m: NonNegFloat = 0.5
-    # The safety hold climbs to this height above the pad if below it.
+    """Obstacles count when their ground footprint comes within this distance of the pad's edge."""
     safe_height_m: PositiveFloat = 5.0
+    """The safety hold climbs to this height above the pad if below it."""
     clear_for_s: PositiveFloat = 3.0
+    """The pad must have been clear this long before a hold resumes the descent."""
     hold_timeout_s: PositiveFloat = 60.0
-    # A tracked obstacle whose predicted path enters the margin within this horizon holds the
-    # descent before it arrives.
+    """A hold lasting this long aborts the landing (to abort_to)."""
     prediction_horizon_s: NonNegFloat = 2.0
-    # Detections that make a confirmed obstacle track, and how long an obstacle last seen in
-    # view is remembered (one that left the view is kept until its place is seen again).
+    """A tracked obstacle whose predicted path enters the margin within this horizon holds the descent
+    before it arrives."""
     confirm_detections: Annotated[int, Field(ge=1)] = 3
+    """Detections that make a confirmed obstacle track, and how long an obstacle last seen in view is
+    remembered (one that left the view is kept until its place is seen again)."""
     track_lost_after_s: PositiveFloat = 1.0
+    """A track whose place is in view but that is not detected for this long is dropped."""
     track_memory_s: PositiveFloat = 30.0
-    # Occlusion: the pad counts as occupied when this fraction of its visible surface cells
-    # differs from the printed pad, in looks spanning occlusion_confirm_s.
+    """A track whose place is out of view is remembered this long."""
     occlusion_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.04
+    """Occlusion: the pad counts as occupied when this fraction of its visible surface cells differs
+    from the printed pad, in looks spanning occlusion_confirm_s."""
     occlusion_confirm_s: NonNegFloat = 0.3
-    # No evidence is not clearance: below safe_height_m and above last_look_height_m, the pad
-    # area must have been seen (pad found, frame usable, detector run) this recently to keep
-    # descending, and after no_evidence_hold_s without a look the vehicle goes into the hold.
+    """The covered fraction must persist this long to count."""
     evidence_max_age_s: PositiveFloat = 0.5
+    """No evidence is not clearance: below safe_height_m and above last_look_height_m, the pad area must
+    have been seen (pad found, frame usable, detector run) this recently to keep descending, and after
+    no_evidence_hold_s without a look the vehicle goes into the hold."""
     no_evidence_hold_s: PositiveFloat = 1.5
+    """Without a usable look for this long (below safe_height_m), the vehicle holds."""
     last_look_height_m: PositiveFloat = 1.5
-    # Where a hold that times out hands the vehicle: the mission's fallback, or another mode.
-    # A fallback of `land` would come down on the very thing that blocked the pad, so the
-    # abort holds instead (and says so).
+    """Below this height no fresh evidence is required (the pad fills the view or leaves it)."""
     abort_to: Literal["fallback", "hold", "rtl"] = "fallback"
+    """Where a hold that times out hands the vehicle: the mission's fallback, or another mode. A
+    fallback of `land` would come down on the very thing that blocked the pad, so the abort holds
+    instead (and says so)."""
     obstacles: ObstacleDetectorConfig = ObstacleDetectorConfig()
+    """The obstacle detector."""
 
     @model_validator(mode="after")
     def _check_heights(self):
@@ -255,47 +312,66 @@ class SafetyConfig(Strict):
 
 
 class EstimationConfig(Strict):
-    # Apply each vision measurement with the vehicle's pose at the frame's capture time (as
-    # PX4's vision target estimator and ArduPilot's PLND_LAG do). Off only for comparison.
     latency_compensation: bool = True
-    # For cameras that give no capture time (OpenCV VideoCapture): exposure-to-arrival delay.
+    """Apply each vision measurement with the vehicle's pose at the frame's capture time (as PX4's
+    vision target estimator and ArduPilot's PLND_LAG do). Off only for comparison."""
     camera_latency_s: Annotated[float, Field(ge=0, le=1.0)] = 0.0
-    # How fast the pad's own velocity may change (a pad on a vehicle), m/s^2, 1-sigma.
+    """For cameras that give no capture time (OpenCV VideoCapture): exposure-to-arrival delay."""
     target_acceleration_m_s2: NonNegFloat = 0.15
-    # Height above the pad: best available source, or one forced.
+    """How fast the pad's own velocity may change (a pad on a vehicle), m/s^2, 1-sigma."""
     height_source: Literal["auto", "pnp", "similar_triangles", "rangefinder"] = "auto"
+    """Height above the pad: best available source, or one forced."""
 
 
 class LinkConfig(Strict):
     setpoint_rate_hz: Annotated[float, Field(ge=20, le=100)] = 50.0
-    # Asked of the autopilot so that a pilot's mode change is seen within ~0.1 s.
+    """Rate of the velocity setpoints sent in OFFBOARD (PX4 needs more than 2 Hz)."""
     heartbeat_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
+    """Asked of the autopilot so that a pilot's mode change is seen within ~0.1 s."""
     connect_timeout_s: PositiveFloat = 15.0
+    """Give up if the autopilot is not heard within this time."""
 
 
 class TriggerConfig(Strict):
-    # now: land at once. rtl: wait until the autopilot is returning (RTL) and within within_m of
-    # the pad, then take over (the daemon is started before the flight).
-    on: Literal["now", "rtl"] = "now"
+    when: Literal["now", "rtl"] = "now"
+    """now: land at once. rtl: wait until the autopilot is returning (RTL) and within within_m of the
+    pad, then take over (the daemon is started before the flight). (Not `on`: YAML 1.1 reads an
+    unquoted `on` key as true.)"""
     within_m: PositiveFloat = 60.0
+    """With when: rtl, take over once the vehicle is this close (horizontally) to the pad."""
 
 
 class Mission(Strict):
     name: str
+    """Name of the mission, used in flight-record folder names."""
     vehicle: str = "../config/vehicle_quad.yaml"
+    """Vehicle file (camera mount, speed limits), relative to this file."""
     camera: str = "../config/camera_sim.yaml"
+    """Camera calibration file (as written by `companion calibrate`), relative to this file."""
     pad: PadConfig
+    """Where the pad is and what it looks like."""
     trigger: TriggerConfig = TriggerConfig()
+    """When the landing starts."""
     approach: ApproachConfig = ApproachConfig()
+    """The flight to the pad's coordinates."""
     acquisition: AcquisitionConfig = AcquisitionConfig()
+    """Finding the pad on arrival."""
     alignment: AlignmentConfig = AlignmentConfig()
+    """Turning to the pad's heading before the descent."""
     descent: DescentConfig = DescentConfig()
+    """Centering and descending over the pad."""
     touchdown: TouchdownConfig = TouchdownConfig()
+    """The final, committed part of the descent."""
     retry: RetryConfig = RetryConfig()
+    """Climbing back and looking again when the pad is lost."""
     safety: SafetyConfig = SafetyConfig()
+    """Obstacles, occlusion and evidence: when the landing must not go on."""
     fallback: Literal["land", "hold", "rtl"] = "land"
+    """What the autopilot is handed on a timeout, spent retries or an internal failure: land, hold or rtl."""
     estimation: EstimationConfig = EstimationConfig()
+    """How measurements become the pad estimate."""
     link: LinkConfig = LinkConfig()
+    """The MAVLink connection's rates and timeouts."""
 
 
 class LoadedMission(BaseModel):
@@ -327,7 +403,22 @@ def _read_yaml(path: Path) -> dict[str, Any]:
         raise ConfigError(path, None, problem=f"not valid YAML: {where}{problem}") from None
     if not isinstance(data, dict):
         raise ConfigError(path, None, problem=f"expected a mapping at the top, found {type(data).__name__}")
+    _refuse_boolean_keys(path, data, "")
     return data
+
+
+def _refuse_boolean_keys(path: Path, node, where: str) -> None:
+    """YAML 1.1 reads unquoted on / off / yes / no keys as booleans: say so, by name."""
+    if isinstance(node, dict):
+        for key, value in node.items():
+            if isinstance(key, bool):
+                field = f"{where}{key}"
+                raise ConfigError(path, field, problem="a key that YAML reads as true/false (an unquoted on, off, yes "
+                                  "or no); quote it, or use the documented name", has_value=False)
+            _refuse_boolean_keys(path, value, f"{where}{key}.")
+    elif isinstance(node, list):
+        for i, item in enumerate(node):
+            _refuse_boolean_keys(path, item, f"{where}{i}.")
 
 
 def _first_error(path: Path, exc: ValidationError) -> ConfigError:

@@ -145,3 +145,11 @@ def test_a_missing_obstacle_model_is_named_before_connecting(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "companion", "run", "--mission", str(p), "--connect", "udpout://127.0.0.1:9"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "nowhere.onnx" in proc.stderr and "not found" in proc.stderr
+
+
+def test_the_rtl_trigger_is_written_plainly_and_an_unquoted_on_key_is_explained(tmp_path):
+    m = load_mission(write(tmp_path, BASE + "trigger:\n  when: rtl\n  within_m: 40\n"))
+    assert m.mission.trigger.when == "rtl" and m.mission.trigger.within_m == 40
+    with pytest.raises(ConfigError) as exc:
+        load_mission(write(tmp_path, BASE + "trigger:\n  on: rtl\n", name="old.yaml"))
+    assert "trigger.True" in str(exc.value) and "quote it" in str(exc.value)

@@ -157,3 +157,26 @@ def test_a_box_on_the_pad_reads_covered(scene, height):
 
 def test_a_pad_too_small_in_the_image_is_not_judged(scene):
     assert not look(scene, 16.0, [1, 0]).judged
+
+
+def test_a_detection_that_cannot_be_put_on_the_ground_is_judged_in_the_image(demo_mission):
+    from types import SimpleNamespace
+
+    from companion.estimation.ground import GroundProjector
+    from companion.perception.onnx_models import Detection
+    from companion.pipeline import ObstaclePerception
+
+    cam = CameraModel.from_config(demo_mission.camera)
+    m = monitor()
+    pad = SimpleNamespace(last_observation=SimpleNamespace(box_px=(600, 300, 700, 400), range_m=5.0))
+    history = SimpleNamespace(pose_at=lambda t: None)  # no vehicle pose for this frame
+    boxes = [(650, 380, 720, 460)]  # overlaps the pad's box in the image
+    detector = SimpleNamespace(detect=lambda img, t: [Detection(b, 0.8, 0, "person") for b in boxes])
+    watch = ObstaclePerception(None, detector, history, GroundProjector(cam, demo_mission.vehicle.camera_mount), m, pad,
+                               lambda: None, 0.5, 15.0)
+    watch.process(np.zeros((720, 1280, 3), np.uint8), 1.0)
+    v = m.assess(1.0, 4.0)
+    assert v.hold and "(image)" in v.reason
+    boxes[:] = [(100, 100, 150, 150)]  # far from the pad in the image
+    watch.process(np.zeros((720, 1280, 3), np.uint8), 2.0)
+    assert not m.assess(2.0, 8.0).hold

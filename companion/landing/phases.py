@@ -2,9 +2,11 @@
 switch_to_state_* per state).
 
     GPS_RETURN -> ACQUIRE -> ALIGN_YAW -> CENTER_DESCEND -> TOUCHDOWN -> LANDED
-                    ^  (search)              |   ^
-                    |                        v   |
-                    +------ RETRY_CLIMB <- (lost) SAFETY_HOLD
+                    ^  (search)              |   ^    |          |
+                    |                        v   |    v          v
+                    +------ RETRY_CLIMB <- (lost) SAFETY_HOLD <--+  (pad not clear: climb
+                                                       |             to the safe height)
+                                                       v (not clear for the timeout)
     any phase: timeout / retries spent / internal error -> FALLBACK (land, hold or RTL)
     any phase: pilot or autopilot changes mode          -> PILOT_OVERRIDE (stop commanding)
 
@@ -539,7 +541,7 @@ class LandingStateMachine:
     async def run(self) -> LandingResult:
         self.started_t = self.now()
         await self.link.wait_ready()
-        triggered = self.m.trigger.on == "now" or await self.wait_for_trigger()
+        triggered = self.m.trigger.when == "now" or await self.wait_for_trigger()
         if triggered and await self.switch_to_gps_return():
             period = 1.0 / self.m.link.setpoint_rate_hz
             while self.phase not in TERMINAL:
