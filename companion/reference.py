@@ -104,7 +104,7 @@ def _tables(model: type[BaseModel], prefix: str, out: list[str]) -> None:
     out.append("|---|---|---|---|---|")
     out.extend(rows)
     out.append("")
-    for key, sub, info in nested:
+    for key, sub, _info in nested:
         out.append(f"### `{key}`")
         out.append("")
         if sub.__doc__ and sub.__doc__.strip() and not sub.__doc__.startswith(sub.__name__ + "("):
