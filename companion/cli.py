@@ -122,9 +122,10 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, recor
               help="override a mission setting, e.g. --set estimation.latency_compensation=false")
 @click.option("--record-dir", default="runs", show_default=True, type=click.Path(file_okay=False),
               help="where the flight record folder goes")
+@click.option("--record-video", is_flag=True, help="also record the camera stream (camera.mp4 + camera.csv) for replay")
 @click.pass_context
 def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool, overrides: tuple[str, ...],
-        record_dir: str) -> None:
+        record_dir: str, record_video: bool) -> None:
     """Fly the mission against the embedded fake autopilot and simulated camera."""
     _setup_logging(ctx.obj["log_level"])
     from sitl.run import simulate
@@ -145,7 +146,8 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
 
     async def go():
         return await simulate(loaded, scenario, scenario_path, on_transition=PhasePrinter(out), recorder=recorder,
-                              stop_requested=stop_on_signals())
+                              stop_requested=stop_on_signals(),
+                              video_path=recorder.folder / "camera.mp4" if record_video else None)
 
     try:
         outcome = asyncio.run(go())
@@ -425,3 +427,35 @@ def reference(out):
         click.echo(f"wrote {out}")
     else:
         click.echo(text, nl=False)
+
+
+@main.command()
+@click.argument("source", type=click.Path(exists=True))
+@click.option("--mission", "mission_path", required=True, type=click.Path(dir_okay=False),
+              help="mission YAML (its pad, camera calibration and safety settings)")
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="output folder (default: SOURCE's folder / replay)")
+@click.option("--no-obstacles", is_flag=True, help="skip the obstacle detector")
+def replay(source, mission_path, out_dir, no_obstacles):
+    """Run the perception on a recorded video or image folder: annotated video + per-frame CSV."""
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from .daemon import make_obstacle_detector
+    from .replay import frame_count, replay as run_replay
+
+    source = Path(source)
+    out = Path(out_dir) if out_dir else (source if source.is_dir() else source.parent) / "replay"
+    try:
+        loaded = load_mission(mission_path)
+        detector = None
+        if not no_obstacles and loaded.mission.safety.obstacles.source == "model":
+            detector = make_obstacle_detector(loaded)
+        bar = tqdm(total=frame_count(source), desc="replay", unit="frame", file=sys.stderr)
+        summary = run_replay(source, loaded, out, detector, progress=lambda row: bar.update(1))
+        bar.close()
+    except CompanionError as exc:
+        _fail(exc)
+    click.echo(f"{summary['frames']} frames, pad found in {summary['pad_found']}, hold alerts in "
+               f"{summary['alert_frames']}; wrote {summary['video']} and {summary['csv']}")

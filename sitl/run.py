@@ -11,6 +11,7 @@ from pathlib import Path
 from companion.config import CameraConfig, LoadedMission, load_camera
 from companion.daemon import fly_landing
 from companion.landing.phases import LandingResult
+from companion.sensors.frames import VideoRecorder
 from companion.vehicle.mavsdk_link import MavsdkLink
 
 from .camera import GroundTruthObstacleDetector, SimulatedCamera
@@ -60,20 +61,24 @@ def true_camera(loaded: LoadedMission, scenario: Scenario, scenario_path: Path) 
 
 
 async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Path, safety=None,
-                   on_transition=None, on_started=None, recorder=None, stop_requested=None) -> SimOutcome:
+                   on_transition=None, on_started=None, recorder=None, stop_requested=None,
+                   video_path: Path | None = None) -> SimOutcome:
+    """video_path: also record the camera stream the companion received (for `companion replay`)."""
     companion_cores, sim_cores = split_cores()
     own_cores = os.sched_getaffinity(0) if companion_cores else None
     watch = FreezeWatch(companion_cores).start()
     vehicle = SimulatedVehicle(scenario, loaded).start()
     pin(vehicle.pid, sim_cores)
     pin(0, companion_cores)  # this process runs the companion, as its own computer would
-    camera = None
+    camera = video = None
     result, error = None, None
     link = MavsdkLink(vehicle.url, loaded.mission.link)
     try:
         camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
                                  loaded.mission.pad.aruco, scenario).start()
         pin(camera.pid, sim_cores)
+        if video_path is not None:
+            video = camera.frames.tap = VideoRecorder(video_path, scenario.camera.fps)
         if on_started is not None:
             on_started(vehicle)
         await link.connect()
@@ -89,6 +94,8 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
         await link.close()
         if camera is not None:
             camera.stop()
+        if video is not None:
+            video.close()
         record = vehicle.stop()
         record.raw["companion_core_freezes"] = watch.stop()
         pin(0, own_cores)

@@ -129,7 +129,7 @@ def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(t
     from .conftest import REPO
 
     proc = subprocess.run([sys.executable, "-m", "companion", "sim", "--mission", "missions/demo.yaml",
-                           "--scenario", "short_calm", "--json", "--record-dir", str(tmp_path)],
+                           "--scenario", "short_calm", "--json", "--record-dir", str(tmp_path), "--record-video"],
                           capture_output=True, text=True, timeout=180, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
@@ -142,7 +142,7 @@ def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(t
     (folder,) = list(tmp_path.iterdir())
     log = [json.loads(line) for line in (folder / "log.jsonl").read_text().splitlines()]
     kinds = {r["kind"] for r in log}
-    assert kinds == {"frame", "control", "event"}
+    assert {"frame", "control", "event"} <= kinds <= {"frame", "control", "event", "obstacles"}
     assert [r["phase"] for r in log if r["kind"] == "event"][-1] == "landed"
     assert json.loads((folder / "summary.json").read_text())["outcome"] == "landed"
     report = folder / "report.png"
@@ -151,6 +151,21 @@ def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(t
     proc = subprocess.run([sys.executable, "-m", "companion", "report", str(folder)], capture_output=True, text=True,
                           timeout=60, cwd=REPO)
     assert proc.returncode == 0 and report.is_file() and abs(report.stat().st_size - first) < 0.05 * first
+    # The camera stream was recorded; `companion replay` runs the perception over it.
+    video = folder / "camera.mp4"
+    assert video.is_file() and (folder / "camera.csv").is_file()
+    proc = subprocess.run([sys.executable, "-m", "companion", "replay", str(video), "--mission", "missions/demo.yaml"],
+                          capture_output=True, text=True, timeout=300, cwd=REPO)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    print(proc.stdout.strip())
+    import csv
+
+    rows = list(csv.DictReader(open(folder / "replay" / "frames.csv")))
+    recorded = len((folder / "camera.csv").read_text().splitlines()) - 1
+    assert len(rows) == recorded > 100
+    assert sum(r["pad_found"] == "True" for r in rows) > 0.8 * len(rows)
+    assert not any(r["alert"] for r in rows)  # nothing on the pad in this scenario
+    assert (folder / "replay" / "annotated.mp4").stat().st_size > 100_000
 
 
 def _speed_rms_while_centring(out, settle_s=3.0):

@@ -45,6 +45,8 @@ class FrameSource:
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._seq = 0
+        # Called with every new frame, in the capture thread (a video recorder); must be quick.
+        self.tap = None
 
     # Subclasses implement: open, capture one frame (blocking; returns image and capture time), close.
     def _open(self) -> None: ...
@@ -77,6 +79,8 @@ class FrameSource:
                     self._seq += 1
                     self._latest = Frame(image, stamp, self._seq, time.monotonic())
                     self._cond.notify_all()
+                if self.tap is not None:
+                    self.tap(self._latest)
         except BaseException as exc:  # reported to the consumer, never swallowed
             log.exception("frame source %s failed", self.name)
             with self._cond:
@@ -133,3 +137,58 @@ class VideoCaptureSource(FrameSource):
     def _close(self) -> None:
         if self._cap is not None:
             self._cap.release()
+
+
+class VideoRecorder:
+    """Writes the frames a source delivers to a video file, with their capture times beside it
+    (VIDEO.csv: frame index, capture time), in a thread of its own; a frame that would make
+    the landing wait is dropped and counted, never queued without bound."""
+
+    QUEUE_FRAMES = 30
+
+    def __init__(self, path, fps: float = 30.0):
+        import queue
+        from pathlib import Path
+
+        self.path = Path(path)
+        self.fps = fps
+        self.dropped = 0
+        self.written = 0
+        self._queue: queue.Queue = queue.Queue(self.QUEUE_FRAMES)
+        self._thread = threading.Thread(target=self._run, name="video-recorder", daemon=True)
+        self._thread.start()
+
+    def __call__(self, frame: Frame) -> None:
+        import queue
+
+        try:
+            self._queue.put_nowait(frame)
+        except queue.Full:
+            self.dropped += 1
+
+    def _run(self) -> None:
+        import cv2
+
+        writer, times = None, open(self.path.with_suffix(".csv"), "w", encoding="utf-8")
+        times.write("frame,capture_t\n")
+        try:
+            while True:
+                frame = self._queue.get()
+                if frame is None:
+                    break
+                if writer is None:
+                    h, w = frame.image.shape[:2]
+                    writer = cv2.VideoWriter(str(self.path), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+                writer.write(frame.image)
+                times.write(f"{self.written},{frame.timestamp:.6f}\n")
+                self.written += 1
+        finally:
+            times.close()
+            if writer is not None:
+                writer.release()
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=10.0)
+        if self.dropped:
+            log.warning("video record %s: %d frames dropped (the writer could not keep up)", self.path, self.dropped)
