@@ -330,15 +330,40 @@ class LinkConfig(Strict):
     """Asked of the autopilot so that a pilot's mode change is seen within ~0.1 s."""
     connect_timeout_s: PositiveFloat = 15.0
     """Give up if the autopilot is not heard within this time."""
+    lost_timeout_s: PositiveFloat = 10.0
+    """A link silent this long during a landing ends it: the vehicle is handed to the fallback (the
+    autopilot's own offboard-loss failsafe has acted meanwhile)."""
+    after_outage: Literal["resume", "fallback"] = "resume"
+    """When the link comes back and the autopilot has switched to its offboard-loss failsafe (HOLD):
+    resume the landing, or hand the vehicle to the mission's fallback. A pilot's mode always wins."""
 
 
 class TriggerConfig(Strict):
-    when: Literal["now", "rtl"] = "now"
+    when: Literal["now", "rtl", "command"] = "now"
     """now: land at once. rtl: wait until the autopilot is returning (RTL) and within within_m of the
-    pad, then take over (the daemon is started before the flight). (Not `on`: YAML 1.1 reads an
-    unquoted `on` key as true.)"""
+    pad, then take over (the daemon is started before the flight). command: wait for the ground
+    station's COMMAND_LONG `command` addressed to the companion, ACK it, then land. (Not `on`:
+    YAML 1.1 reads an unquoted `on` key as true.)"""
+    command: Annotated[int, Field(ge=0, le=65535)] = 31010
+    """The MAV_CMD that starts the landing with when: command (default MAV_CMD_USER_1)."""
+    command_url: str | None = None
+    """pymavlink URL on which ground-station commands reach the companion; default: beside a
+    udpout:// MAVSDK URL (the autopilot routes them)."""
     within_m: PositiveFloat = 60.0
     """With when: rtl, take over once the vehicle is this close (horizontally) to the pad."""
+
+
+class LandingTargetConfig(Strict):
+    """With control: landing_target, the autopilot's own precision landing flies the landing."""
+
+    dialect: Literal["px4", "ardupilot"] = "px4"
+    """px4: LANDING_TARGET in MAV_FRAME_LOCAL_NED, flown by PX4's precland (AUTO.PRECLAND);
+    ardupilot: MAV_FRAME_BODY_FRD with distance and angles, flown by LAND with PLND_TYPE = 1."""
+    rate_hz: Annotated[float, Field(ge=10, le=50)] = 20.0
+    """LANDING_TARGET rate (the MAVLink landing-target service asks for 10 to 50 Hz)."""
+    url: str | None = None
+    """pymavlink URL of a second connection to the autopilot for LANDING_TARGET (e.g.
+    udpout:192.168.1.10:14541 through mavlink-router); default: beside a udpout:// MAVSDK URL."""
 
 
 class Mission(Strict):
@@ -366,6 +391,11 @@ class Mission(Strict):
     """Climbing back and looking again when the pad is lost."""
     safety: SafetyConfig = SafetyConfig()
     """Obstacles, occlusion and evidence: when the landing must not go on."""
+    control: Literal["offboard", "landing_target"] = "offboard"
+    """offboard: the companion flies the landing with velocity setpoints; landing_target: it streams
+    LANDING_TARGET and the autopilot's precision landing flies (from above the pad)."""
+    landing_target: LandingTargetConfig = LandingTargetConfig()
+    """The LANDING_TARGET stream (control: landing_target)."""
     fallback: Literal["land", "hold", "rtl"] = "land"
     """What the autopilot is handed on a timeout, spent retries or an internal failure: land, hold or rtl."""
     estimation: EstimationConfig = EstimationConfig()

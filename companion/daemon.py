@@ -9,6 +9,7 @@ from .camera import CameraModel
 from .config import LoadedMission
 from .errors import ConfigError
 from .estimation.ground import GroundProjector
+from .landing.autopilot_landing import AutopilotLandingMachine
 from .landing.phases import LandingResult, LandingStateMachine
 from .pads import ArucoPadGeometry
 from .perception.aruco_pad import ArucoPadDetector
@@ -83,8 +84,9 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
     for w in watchers:
         w.start()
     try:
-        machine = LandingStateMachine(loaded, link, pipeline, safety or AlwaysClear(), on_transition, recorder,
-                                      stop_requested, watchers)
+        # The companion flies (offboard), or the autopilot's precision landing does (landing_target).
+        kind = AutopilotLandingMachine if m.control == "landing_target" else LandingStateMachine
+        machine = kind(loaded, link, pipeline, safety or AlwaysClear(), on_transition, recorder, stop_requested, watchers)
         return await machine.run()
     finally:
         for w in watchers:

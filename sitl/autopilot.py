@@ -22,7 +22,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from companion.geometry import ned_to_geodetic  # noqa: E402
+from companion.geometry import ned_to_geodetic, rot_ned_from_body  # noqa: E402
 
 from .obstacles import ObstacleWorld  # noqa: E402
 from .physics import GpsErrorModel, Multicopter, VehicleTruth, WindModel  # noqa: E402
@@ -37,6 +37,14 @@ LANDED_CONFIRM_S = 0.3
 HOLD_POSITION_GAIN_PER_S = 1.0
 HOLD_MAX_SPEED_M_S = 3.0
 RTL_SPEED_M_S = 5.0
+# Precision landing on LANDING_TARGET (PX4 precland / ArduPilot PLND, simplified): steer over the
+# target, descend while within the acceptance radius (PX4 PLD_HACC_RAD), hold while the target is
+# lost, and land plainly once it has been lost for PLD_BTOUT.
+PRECLAND_GAIN_PER_S = 1.2
+PRECLAND_MAX_SPEED_M_S = 1.5
+PRECLAND_ACCEPT_RADIUS_M = 0.2
+PRECLAND_TARGET_TIMEOUT_S = 1.0
+PRECLAND_LOST_LAND_AFTER_S = 5.0
 ARM_FORCE_MAGIC = 21196
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux value; Python 3.11 lacks the name
 # A loop iteration this much later than its 5 ms period is logged: the host did not run us.
@@ -46,6 +54,7 @@ LOOP_STALL_S = 0.012
 PX4_MODES = {
     "MANUAL": (1, 0), "ALTCTL": (2, 0), "POSCTL": (3, 0),
     "READY": (4, 1), "TAKEOFF": (4, 2), "HOLD": (4, 3), "MISSION": (4, 4), "RTL": (4, 5), "LAND": (4, 6),
+    "PRECLAND": (4, 9),
     "ACRO": (5, 0), "OFFBOARD": (6, 0), "STABILIZED": (7, 0),
 }
 MODE_BY_CUSTOM = {v: k for k, v in PX4_MODES.items()}
@@ -96,6 +105,9 @@ class FakeAutopilot:
         self.gps_err = self.gps.step(0.0)
         self.truth_out = truth_out
         self.obstacles = ObstacleWorld(scenario.obstacles, self.pad_ned0)
+        self.precland_target: tuple[float, np.ndarray] | None = None
+        self.precland_lost_since: float | None = None
+        self.link_drop_started: dict[int, float] = {}
         self.conn = mavutil.mavlink_connection(f"udpin:{bind}", source_system=1, source_component=1)
         self.port = self.conn.port.getsockname()[1]
         self._install_rx_timestamps()
@@ -115,7 +127,7 @@ class FakeAutopilot:
         self.record = {
             "scenario": scenario.name, "pad_ned": self.pad_ned0[:2].tolist(), "pad_velocity": self.pad_velocity[:2].tolist(), "pad_heading_rad": pad_heading_rad,
             "setpoints": [], "modes": [], "commands": [], "trajectory": [], "statustext": [],
-            "events": [], "obstacles": [], "obstacle_sizes": [list(o.size) for o in scenario.obstacles],
+            "events": [], "obstacles": [], "landing_targets": [], "routed": [], "obstacle_sizes": [list(o.size) for o in scenario.obstacles],
             "obstacle_labels": [o.detector_label for o in scenario.obstacles], "touchdown": None, "companion_heartbeats": 0, "loop_stalls": [], "disarmed_t": None,
         }
         self._log_mode(self.mode, "start")
@@ -177,7 +189,7 @@ class FakeAutopilot:
             return
         self.mode = mode
         self._log_mode(mode, cause)
-        if mode in ("HOLD", "LAND") or mode in PILOT_MODES:
+        if mode in ("HOLD", "LAND", "PRECLAND") or mode in PILOT_MODES:
             self.hold_target = self._pos_est().copy()
         if mode == "RTL":
             self.rtl_stage = "climb"
@@ -190,6 +202,13 @@ class FakeAutopilot:
     def _handle(self, msg) -> None:
         kind = msg.get_type()
         now = self._now()
+        target = getattr(msg, "target_component", None)
+        if target not in (None, 0, 1) or getattr(msg, "target_system", 1) not in (0, 1):
+            # For another component or system (a ground station's command to the companion, its
+            # ACK back): route it on, as an autopilot routes MAVLink between its links.
+            self.conn.write(msg.get_msgbuf())
+            self.record["routed"].append((now, kind, msg.get_srcSystem(), msg.get_srcComponent(), target))
+            return
         if kind == "HEARTBEAT":
             if msg.get_srcSystem() != 1 or msg.get_srcComponent() != 1:
                 self.record["companion_heartbeats"] += 1
@@ -208,6 +227,8 @@ class FakeAutopilot:
                 self._request_mode(MODE_BY_CUSTOM[(main, sub)])
         elif kind == "STATUSTEXT":
             self.record["statustext"].append((now, msg.severity, msg.text))
+        elif kind == "LANDING_TARGET":
+            self._on_landing_target(msg, self.rx_time)
 
     def _on_setpoint(self, msg, now: float) -> None:
         if msg.target_system not in (0, 1):
@@ -226,6 +247,30 @@ class FakeAutopilot:
              yaw if yaw is not None else float("nan"), yaw_rate if yaw_rate is not None else float("nan"), self.mode)
         )
 
+    def _on_landing_target(self, msg, now: float) -> None:
+        """Where the target is, in the local frame, by each autopilot's reading of the message."""
+        self.record["landing_targets"].append(
+            (now, msg.frame, msg.position_valid, msg.x, msg.y, msg.z, msg.distance, msg.angle_x, msg.angle_y,
+             list(msg.q), msg.type, msg.time_usec, msg.get_srcComponent()))
+        pos, s = self._pos_est(), self.vehicle.s
+        target = None
+        if msg.frame == mavlink.MAV_FRAME_LOCAL_NED and msg.position_valid:
+            target = np.array([msg.x, msg.y, msg.z])  # PX4: absolute, in the local frame
+        elif msg.frame in (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_LOCAL_FRD):
+            # ArduPilot: a line of sight from the vehicle, body-fixed (BODY_FRD) or heading-aligned (LOCAL_FRD).
+            if msg.position_valid and msg.distance > 0:
+                los = np.array([msg.x, msg.y, msg.z]) / msg.distance
+            else:
+                los = np.array([-math.tan(msg.angle_y), math.tan(msg.angle_x), 1.0])
+                los /= np.linalg.norm(los)
+            roll, pitch = (s.roll, s.pitch) if msg.frame == mavlink.MAV_FRAME_BODY_FRD else (0.0, 0.0)
+            ned = rot_ned_from_body(roll, pitch, s.yaw) @ los
+            if ned[2] > 0.05:
+                # ArduPilot scales the line of sight to the ground by its own height estimate.
+                target = pos + ned * (-pos[2] / ned[2])
+        if target is not None:
+            self.precland_target = (now, target)
+
     def _request_mode(self, mode: str) -> int:
         if mode == "OFFBOARD":
             sp = self.setpoint
@@ -234,7 +279,7 @@ class FakeAutopilot:
                 return mavlink.MAV_RESULT_TEMPORARILY_REJECTED
             if not self.armed:
                 return mavlink.MAV_RESULT_DENIED
-        if mode in ("LAND", "RTL") and not self.armed:
+        if mode in ("LAND", "RTL", "PRECLAND") and not self.armed:
             return mavlink.MAV_RESULT_DENIED
         self.set_mode(mode, "command")
         return mavlink.MAV_RESULT_ACCEPTED
@@ -319,10 +364,31 @@ class FakeAutopilot:
             return vel, s.yaw, None
         if self.mode == "RTL":
             return self._rtl_setpoint(pos)
+        if self.mode == "PRECLAND" or (self.mode == "LAND" and self._target_fresh(now)):
+            return self._precland_setpoint(now, pos)
         target = self.hold_target
         vel = np.clip(HOLD_POSITION_GAIN_PER_S * (target - pos), -HOLD_MAX_SPEED_M_S, HOLD_MAX_SPEED_M_S)
         if self.mode == "LAND":
             vel[2] = self.sc.autopilot.land_speed_m_s
+        return vel, None, 0.0
+
+    def _target_fresh(self, now: float) -> bool:
+        return self.precland_target is not None and now - self.precland_target[0] < PRECLAND_TARGET_TIMEOUT_S
+
+    def _precland_setpoint(self, now: float, pos):
+        vel = np.zeros(3)
+        if self._target_fresh(now):
+            self.precland_lost_since = None
+            err = self.precland_target[1][:2] - pos[:2]
+            self.hold_target = np.array([*self.precland_target[1][:2], pos[2]])
+            vel[:2] = np.clip(PRECLAND_GAIN_PER_S * err, -PRECLAND_MAX_SPEED_M_S, PRECLAND_MAX_SPEED_M_S)
+            if np.linalg.norm(err) < PRECLAND_ACCEPT_RADIUS_M + 0.03 * max(-pos[2], 0.0):
+                vel[2] = self.sc.autopilot.land_speed_m_s
+            return vel, None, 0.0
+        self.precland_lost_since = self.precland_lost_since or now
+        vel[:2] = np.clip(HOLD_POSITION_GAIN_PER_S * (self.hold_target[:2] - pos[:2]), -HOLD_MAX_SPEED_M_S, HOLD_MAX_SPEED_M_S)
+        if now - self.precland_lost_since > PRECLAND_LOST_LAND_AFTER_S:
+            vel[2] = self.sc.autopilot.land_speed_m_s  # PX4 PLD_BTOUT: give up and land where it is
         return vel, None, 0.0
 
     def _rtl_setpoint(self, pos):
@@ -374,6 +440,21 @@ class FakeAutopilot:
         if self.armed and self.landed and now - self.on_ground_since >= LANDED_CONFIRM_S + self.sc.autopilot.auto_disarm_s:
             self._disarm("auto-disarm after landing")
 
+    def _link_dropped(self, now: float) -> bool:
+        """Whether a scripted link outage is on now (nothing is sent, everything received is lost)."""
+        height = -self.vehicle.s.pos[2]
+        for i, drop in enumerate(self.sc.link_drops):
+            if i not in self.link_drop_started:
+                low = drop.below_height_m is None or height < drop.below_height_m
+                late = drop.after_s is None or now - self.boot >= drop.after_s
+                if low and late and self.mode == "OFFBOARD":
+                    self.link_drop_started[i] = now
+                    self._event(f"link drop for {drop.duration_s:.1f} s")
+            start = self.link_drop_started.get(i)
+            if start is not None and now - start < drop.duration_s:
+                return True
+        return False
+
     def _pilot_actions(self) -> None:
         height = -self.vehicle.s.pos[2]
         for i, act in enumerate(self.sc.pilot):
@@ -419,7 +500,7 @@ class FakeAutopilot:
         elif name == "EXTENDED_SYS_STATE":
             if self.landed or not self.armed and s.on_ground:
                 landed = mavlink.MAV_LANDED_STATE_ON_GROUND
-            elif self.mode == "LAND":
+            elif self.mode in ("LAND", "PRECLAND"):
                 landed = mavlink.MAV_LANDED_STATE_LANDING
             else:
                 landed = mavlink.MAV_LANDED_STATE_IN_AIR
@@ -483,8 +564,10 @@ class FakeAutopilot:
             if now - last_loop > LOOP_STALL_S:
                 self.record["loop_stalls"].append((now, now - last_loop - PHYSICS_DT_S))
             last_loop = now
+            dropped = self._link_dropped(now)
             while (msg := self.conn.recv_match(blocking=False)) is not None:
-                self._handle(msg)
+                if not dropped:
+                    self._handle(msg)
             if commands is not None:
                 for cmd in commands():
                     if cmd[0] == "pilot_set_mode":
@@ -499,7 +582,8 @@ class FakeAutopilot:
                 sim_t = now  # we fell behind (machine stalled): do not try to catch up forever
             self._pilot_actions()
             self.obstacles.step(now, -self.vehicle.s.pos[2], now - self.boot)
-            self._send_due(now)
+            if not dropped:
+                self._send_due(now)
             self._publish_truth(now)
             time.sleep(max(0.0, sim_t + PHYSICS_DT_S - self._now()))
         self.conn.close()

@@ -79,7 +79,7 @@ def safety_metrics(out: SimOutcome, loaded: LoadedMission) -> SafetyMetrics:
 # ----------------------------------------------------------------------------- the study
 
 
-def random_scenario(index: int, seed: int) -> tuple[str, dict]:
+def random_scenario(index: int, seed: int, pad_heading_deg: float = 30.0) -> tuple[str, dict]:
     rng = np.random.default_rng([seed, index])
     case = CASES[index % len(CASES)]
     height = float(rng.uniform(8.0, 11.0))
@@ -116,10 +116,17 @@ def random_scenario(index: int, seed: int) -> tuple[str, dict]:
     elif case == "beside":
         kind = str(rng.choice(["car", "person"]))
         half_width = 0.9 if kind == "car" else 0.6
-        # Its near side 0.5 to 2 m outside the margin (pad half-side 0.6 m + margin 0.5 m).
-        dist = 0.6 + 0.5 + float(rng.uniform(0.5, 2.0)) + half_width
-        heading = math.degrees(angle) + 90.0  # a car parked along the pad's side
-        sc["obstacles"] = [{"kind": kind, "heading_deg": heading, "path": [_wp(dist * u)]}]
+        # Off one of the pad's sides, parked along it (cars park parallel to an edge), its near
+        # side clear of the margin (pad half-side 0.6 m + margin 0.5 m) by 1 to 2.5 m for a car
+        # and 0.5 to 2 m for a person. (A car askew to the camera grows its axis-aligned box: see
+        # the README.)
+        side = math.radians(pad_heading_deg + 90.0 * int(rng.integers(4)))
+        normal = np.array([math.cos(side), math.sin(side)])
+        along = np.array([-normal[1], normal[0]])
+        clearance = float(rng.uniform(1.0, 2.5) if kind == "car" else rng.uniform(0.5, 2.0))
+        centre = (0.6 + 0.5 + clearance + half_width) * normal + float(rng.uniform(-1.0, 1.0)) * along
+        heading = math.degrees(side) + 90.0
+        sc["obstacles"] = [{"kind": kind, "heading_deg": heading, "path": [_wp(centre)]}]
     elif case == "box_dropped":
         sc["obstacles"] = [{"kind": "box", "appears_below_height_m": float(rng.uniform(3.0, 6.0)), "leaves": True,
                             "path": [dict(_wp(rng.uniform(-0.3, 0.3, 2)), wait_s=float(rng.uniform(5, 9)))]}]
@@ -140,7 +147,7 @@ def study_mission(mission_path: Path, start_height_m: float, detector: str) -> L
 def run_study(mission_path: Path, runs: int, seed: int, detector: str = "ground_truth", progress=None) -> list[dict]:
     rows = []
     for i in range(runs):
-        case, data = random_scenario(i, seed)
+        case, data = random_scenario(i, seed, load_mission(mission_path).mission.pad.heading_deg)
         scenario = Scenario.model_validate(data)
         loaded = study_mission(mission_path, scenario.start.height_m, detector)
         out = asyncio.run(simulate(loaded, scenario, SCENARIO_DIR / f"{scenario.name}.yaml"))

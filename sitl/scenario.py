@@ -152,6 +152,14 @@ class SimDetector(Strict):
     min_visible_fraction: Annotated[float, Field(gt=0, le=1)] = 0.3
 
 
+class LinkDrop(Strict):
+    # The MAVLink link goes silent both ways (a radio or cable outage) once the vehicle's true
+    # height first drops below below_height_m and (if given) after_s have passed, for duration_s.
+    below_height_m: PositiveFloat | None = None
+    after_s: NonNegFloat | None = None
+    duration_s: PositiveFloat
+
+
 class Autopilot(Strict):
     # PX4 COM_OF_LOSS_T and COM_OBL_RC_ACT (simplified to hold or land).
     offboard_loss_timeout_s: PositiveFloat = 1.0
@@ -193,6 +201,7 @@ class Scenario(Strict):
     camera: SimCamera = SimCamera()
     rangefinder: Rangefinder = Rangefinder()
     pilot: tuple[PilotAction, ...] = ()
+    link_drops: tuple[LinkDrop, ...] = ()
     obstacles: tuple[SimObstacle, ...] = Field(default=(), max_length=8)
     detector: SimDetector = SimDetector()
     # Mission settings this scenario runs the companion with (section.field=value, as --set),

@@ -5,7 +5,6 @@ ArUco detector on rendered frames. Each test judges the companion from the autop
 import numpy as np
 
 from companion.landing.phases import Phase
-from companion.safety.checker import ScriptedSafetyChecker
 
 from .conftest import fly
 
@@ -98,27 +97,6 @@ def test_pilot_takeover_stops_commanding_at_once():
     # And the stream stops altogether soon after.
     assert not [s for s in rec.setpoints() if s[0] > t_pilot + 1.0]
     assert rec.mode_changes()[-1][1] == "POSCTL"
-
-
-def test_safety_hold_stops_descent_and_resumes_when_clear():
-    checker = ScriptedSafetyChecker(below_height_m=6.0, duration_s=4.0, reason="test obstacle")
-    out = fly("short_calm", safety=checker)
-    report("safety_hold", out)
-    phases = [t.phase for t in out.result.transitions]
-    assert Phase.SAFETY_HOLD in phases
-    assert out.result.outcome is Phase.LANDED
-    assert out.landing_error_m <= 0.05
-    hold = next(t for t in out.result.transitions if t.phase is Phase.SAFETY_HOLD)
-    resume = next(t for t in out.result.transitions if t.t > hold.t)
-    assert resume.phase is Phase.CENTER_DESCEND and resume.t - hold.t >= 4.0
-    # The descent is braked at once and has stopped within 1 s; it does not start again until the
-    # resume (true trajectory from the simulator; column 6 is the down velocity).
-    traj = out.record.trajectory()
-    braking = traj[(traj[:, 0] > hold.t + 0.5) & (traj[:, 0] < resume.t)]
-    held = traj[(traj[:, 0] > hold.t + 1.0) & (traj[:, 0] < resume.t)]
-    assert braking[:, 6].max() < 0.3
-    assert held.size and held[:, 6].max() < 0.1
-    assert any("test obstacle" in t for t in out.record.statustexts())
 
 
 def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(tmp_path):

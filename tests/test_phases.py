@@ -6,6 +6,7 @@ import math
 import time
 
 import numpy as np
+import pytest
 
 from companion.config import LoadedMission
 from companion.errors import LinkError
@@ -31,6 +32,7 @@ class FakeLink:
         self.refuse_offboard = refuse_offboard
         self.sent, self.handovers, self.texts = [], [], []
         self.offboard = False
+        self.outage_until = None
         self._t = time.monotonic()
         self._publish()
 
@@ -55,9 +57,19 @@ class FakeLink:
         self.telemetry.flight_mode = "OFFBOARD"
 
     async def send(self, sp):
+        now = time.monotonic()
+        if self.outage_until is not None:
+            if now < self.outage_until:
+                return True  # sent into a dead link: nothing arrives, nothing is heard
+            # The link is back: the autopilot's offboard-loss failsafe switched to HOLD meanwhile.
+            self.outage_until = None
+            self.offboard = False
+            self.telemetry.flight_mode = "HOLD"
+            self.control_loss = ControlLoss(now, "HOLD", "autopilot failsafe during a link outage", failsafe=True)
+            self._publish()
+            return False
         if self.control_loss is not None or not self.offboard:
             return False
-        now = time.monotonic()
         dt, self._t = now - self._t, now
         self.pos += np.array([sp.north_m_s, sp.east_m_s, sp.down_m_s]) * min(dt, 0.1)
         if self.pos[2] >= 0:
@@ -66,6 +78,10 @@ class FakeLink:
         self._publish()
         self.sent.append((now, sp))
         return True
+
+    def resume_after_failsafe(self):
+        if self.control_loss is not None and self.control_loss.failsafe:
+            self.control_loss = None
 
     async def hand_over(self, mode):
         self.handovers.append(mode)
@@ -306,3 +322,48 @@ def test_something_seen_during_touchdown_climbs_out(demo_mission):
     result = run(machine)
     assert phases(result)[-3:] == [Phase.TOUCHDOWN, Phase.SAFETY_HOLD, Phase.FALLBACK]
     assert link.telemetry.armed  # never touched down
+
+
+@pytest.mark.parametrize("after_outage", ["resume", "fallback"])
+def test_after_a_link_outage_the_landing_resumes_or_falls_back(demo_mission, after_outage):
+    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": after_outage},
+                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0}, fallback="hold")
+    machine = LandingStateMachine(m, link, ScriptedPipeline())
+
+    def on_transition(phase, reason):
+        if phase is Phase.CENTER_DESCEND and link.outage_until is None and Phase.LINK_LOST not in phases(machine):
+            link.outage_until = time.monotonic() + 1.6
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    seq = phases(result)
+    assert Phase.LINK_LOST in seq
+    if after_outage == "resume":
+        assert result.outcome is Phase.LANDED and seq[seq.index(Phase.LINK_LOST) + 1] is Phase.CENTER_DESCEND
+        assert link.handovers == []
+    else:
+        assert result.outcome is Phase.FALLBACK and link.handovers == ["HOLD"]
+
+
+def test_a_pilot_mode_seen_after_an_outage_is_never_resumed_over(demo_mission):
+    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"})
+    machine = LandingStateMachine(m, link, ScriptedPipeline())
+    original = link.send
+
+    async def send(sp):
+        ok = await original(sp)
+        if link.control_loss is not None and link.control_loss.failsafe:
+            link.control_loss = ControlLoss(time.monotonic(), "POSCTL", "pilot")  # the pilot took over meanwhile
+        return ok
+
+    link.send = send
+
+    def on_transition(phase, reason):
+        if phase is Phase.CENTER_DESCEND and link.outage_until is None and Phase.LINK_LOST not in phases(machine):
+            link.outage_until = time.monotonic() + 1.6
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert result.outcome is Phase.PILOT_OVERRIDE and link.handovers == []

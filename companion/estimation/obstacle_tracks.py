@@ -32,6 +32,7 @@ MAX_JUMP_M = 1.0
 # A track is confirmed by enough detections close together in time (M of N): false alarms
 # scattered over the view do not add up to an obstacle; a tentative track unseen this long goes.
 CONFIRM_WINDOW_S = 0.6
+CONFIRM_HIT_RATIO = 0.5  # and in at least this share of the detector's frames since it began
 TENTATIVE_TIMEOUT_S = 0.35
 MAX_OBSTACLE_SPEED_M_S = 4.0
 
@@ -75,6 +76,7 @@ class GroundTrack:
         self.first_t = t
         self.last_seen_t = t
         self.hits = 1
+        self.frames = 1  # detector frames since the track began
         self.hit_times = [t]
         self.confirmed = False
         self.score = fp.score
@@ -179,7 +181,8 @@ class GroundTracker:
                     unmatched.discard(c)
         kept = []
         for tr in self.tracks:
-            if not tr.confirmed and len(tr.hit_times) >= self.confirm_hits:
+            tr.frames += 1
+            if not tr.confirmed and len(tr.hit_times) >= self.confirm_hits and tr.hits >= CONFIRM_HIT_RATIO * tr.frames:
                 tr.confirmed = True
             unseen_for = t - tr.last_seen_t
             if seen_place[tr.id] and unseen_for > self.lost_after_s:

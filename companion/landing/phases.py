@@ -9,6 +9,8 @@ switch_to_state_* per state).
                                                        v (not clear for the timeout)
     any phase: timeout / retries spent / internal error -> FALLBACK (land, hold or RTL)
     any phase: pilot or autopilot changes mode          -> PILOT_OVERRIDE (stop commanding)
+    any phase: telemetry silent for 1 s                 -> LINK_LOST (hover; then go on, resume
+               after the autopilot's failsafe, or fall back, as the mission says)
 
 Each tick the machine reads the target estimate and telemetry and sends one velocity setpoint;
 it never reads the camera or MAVSDK directly.
@@ -37,7 +39,6 @@ log = logging.getLogger("companion.landing")
 # Named constants, with units.
 POSITION_REACHED_VERTICAL_M = 1.0
 ALIGN_SETTLE_S = 0.5
-LINK_LOST_TIMEOUT_S = 3.0
 TELEMETRY_STALE_S = 1.0
 SEARCH_REACHED_M = 1.0
 RETRY_REACHED_M = 0.5
@@ -53,6 +54,7 @@ class Phase(enum.Enum):
     ALIGN_YAW = "align_yaw"
     CENTER_DESCEND = "center_descend"
     SAFETY_HOLD = "safety_hold"
+    LINK_LOST = "link_lost"
     RETRY_CLIMB = "retry_climb"
     TOUCHDOWN = "touchdown"
     LANDED = "landed"
@@ -164,7 +166,9 @@ class LandingStateMachine:
             Phase.SAFETY_HOLD: self.run_state_safety_hold,
             Phase.RETRY_CLIMB: self.run_state_retry_climb,
             Phase.TOUCHDOWN: self.run_state_touchdown,
+            Phase.LINK_LOST: self.run_state_link_lost,
         }
+        self.link_lost_from: Phase | None = None
 
     # ------------------------------------------------------------------ helpers
 
@@ -515,9 +519,48 @@ class LandingStateMachine:
 
     # ------------------------------------------------------------------ main loop
 
-    def _link_lost(self) -> bool:
-        t = self.link.telemetry
-        return not t.connected and self.now() - t.local_t > LINK_LOST_TIMEOUT_S
+    def _telemetry_stale(self) -> bool:
+        return self.now() - self.link.telemetry.local_t > TELEMETRY_STALE_S
+
+    async def switch_to_link_lost(self) -> bool:
+        self.link_lost_from = self.phase
+        self._enter(Phase.LINK_LOST, f"no telemetry for {TELEMETRY_STALE_S:.0f} s in {self.phase.value}; "
+                                     f"holding, waiting up to {self.m.link.lost_timeout_s:.0f} s", "warning")
+        return True
+
+    async def run_state_link_lost(self) -> None:
+        """Keep streaming a hover (it lands if the link is back before the autopilot's failsafe);
+        when telemetry returns, go on, resume or fall back as the mission says."""
+        link = self.link
+        if not self._telemetry_stale():
+            loss = link.control_loss
+            if loss is None and link.telemetry.flight_mode == "OFFBOARD":
+                await self._resume_after_outage("link back, still in OFFBOARD")
+                return
+            if loss is not None and not loss.failsafe:
+                await self.switch_to_pilot_override()
+                return
+            if loss is not None and self.m.link.after_outage == "resume" and loss.mode == "HOLD":
+                link.resume_after_failsafe()
+                try:
+                    await link.start_offboard(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(link.telemetry.yaw)))
+                except LinkError as exc:
+                    await self.switch_to_fallback(f"link back, but offboard refused: {exc}")
+                    return
+                await self._resume_after_outage(f"link back after the autopilot's {loss.mode} failsafe")
+                return
+            if loss is not None:
+                await self.switch_to_fallback(f"link back after the autopilot's {loss.mode} failsafe")
+                return
+        if self._timed_out(self.m.link.lost_timeout_s):
+            await self.switch_to_fallback(f"link lost for {self.m.link.lost_timeout_s:.0f} s")
+            return
+        await self.send(np.zeros(3), math.degrees(link.telemetry.yaw))  # not sent once control is lost
+
+    async def _resume_after_outage(self, reason: str) -> None:
+        if await self.switch_to_center_descend(f"{reason}, resuming"):
+            return
+        await self.switch_to_retry_climb(f"{reason}; pad not seen")
 
     async def wait_for_trigger(self) -> bool:
         """Until the autopilot is returning (RTL) near the pad; no command is sent meanwhile.
@@ -538,15 +581,50 @@ class LandingStateMachine:
                     return True
             await asyncio.sleep(TRIGGER_POLL_S)
 
+    async def wait_for_command(self) -> bool:
+        """Until the ground station's command arrives (and is ACKed); nothing is commanded meanwhile."""
+        from ..vehicle.gcs_commands import CommandListener
+        from ..vehicle.landing_target import pymavlink_url
+
+        trig = self.m.trigger
+        url = trig.command_url or pymavlink_url(self.link.url)
+        if url is None:
+            self._enter(Phase.ABORTED, "trigger.when: command needs trigger.command_url for this MAVSDK URL", "error")
+            return False
+
+        def can_accept():
+            t = self.link.telemetry
+            if not t.armed or t.landed_state == "ON_GROUND":
+                return False, "vehicle is not flying"
+            return True, ""
+
+        listener = CommandListener(url, trig.command, can_accept)
+        await asyncio.to_thread(listener.open)
+        self._enter(Phase.WAIT_TRIGGER, f"waiting for the ground station's command {trig.command}")
+        try:
+            while not listener.accepted.is_set():
+                if self.stop_requested is not None and self.stop_requested.is_set():
+                    self._enter(Phase.ABORTED, "companion asked to stop while waiting for the trigger")
+                    return False
+                await asyncio.sleep(TRIGGER_POLL_S)
+            log.info("trigger: ground station command %d", trig.command)
+            return True
+        finally:
+            listener.close()
+
     async def run(self) -> LandingResult:
         self.started_t = self.now()
         await self.link.wait_ready()
-        triggered = self.m.trigger.when == "now" or await self.wait_for_trigger()
+        when = self.m.trigger.when
+        triggered = when == "now" or await (self.wait_for_trigger() if when == "rtl" else self.wait_for_command())
         if triggered and await self.switch_to_gps_return():
             period = 1.0 / self.m.link.setpoint_rate_hz
             while self.phase not in TERMINAL:
                 tick = self.now()
-                if self.link.control_loss is not None:
+                if self.phase is not Phase.LINK_LOST and self._telemetry_stale():
+                    await self.switch_to_link_lost()
+                loss = self.link.control_loss
+                if loss is not None and not (loss.failsafe or self.phase is Phase.LINK_LOST):
                     await self.switch_to_pilot_override()
                     break
                 if self.stop_requested is not None and self.stop_requested.is_set():
@@ -556,11 +634,9 @@ class LandingStateMachine:
                     for part in (self.pipeline, *self.watchers):
                         if part.error is not None:
                             raise RuntimeError(f"perception failed: {part.error}")
-                    if self._link_lost():
-                        raise RuntimeError("telemetry lost")
                     await self.RUNNERS[self.phase]()
                 except Exception as exc:
-                    if self.link.control_loss is not None:
+                    if self.link.control_loss is not None and self.phase is not Phase.LINK_LOST:
                         continue
                     log.exception("internal failure in phase %s", self.phase.value)
                     await self.switch_to_fallback(f"internal error: {exc}")

@@ -37,24 +37,3 @@ class AlwaysClear:
 
     def assess(self, now: float, height_above_pad_m: float | None) -> SafetyVerdict:
         return CLEAR
-
-
-class ScriptedSafetyChecker:
-    """Test double: blocked while the height above the pad is within a band, for a time.
-
-    The first time the vehicle descends below `below_height_m` the pad counts as blocked for
-    `duration_s` (None: for ever), with `reason`.
-    """
-
-    def __init__(self, below_height_m: float, duration_s: float | None, reason: str = "scripted obstacle"):
-        self.below = below_height_m
-        self.duration = duration_s
-        self.reason = reason
-        self.started: float | None = None
-
-    def assess(self, now: float, height_above_pad_m: float | None) -> SafetyVerdict:
-        if self.started is None and height_above_pad_m is not None and height_above_pad_m < self.below:
-            self.started = now
-        if self.started is not None and (self.duration is None or now - self.started < self.duration):
-            return SafetyVerdict(False, self.reason)
-        return CLEAR

@@ -34,6 +34,11 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAVLINK_MSG_ID_HEARTBEAT = 0
 OFFBOARD_CONFIRM_TIMEOUT_S = 2.0
 STATUSTEXT_MAX_CHARS = 50
+# PX4's offboard-loss failsafe actions (COM_OBL_RC_ACT); seen within OUTAGE_MODE_WINDOW_S of the
+# end of a silence longer than OUTAGE_S, a switch to one of them is the failsafe, not a pilot.
+FAILSAFE_MODES = {"HOLD", "LAND"}
+OUTAGE_S = 0.5
+OUTAGE_MODE_WINDOW_S = 2.0
 SEVERITY = {
     "info": StatusTextType.INFO, "notice": StatusTextType.NOTICE, "warning": StatusTextType.WARNING,
     "error": StatusTextType.ERROR, "critical": StatusTextType.CRITICAL,
@@ -82,6 +87,9 @@ class ControlLoss:
     t: float
     mode: str
     why: str = field(default="")
+    # The autopilot's offboard-loss failsafe (HOLD or LAND) seen as the link came back: the
+    # mission may resume after it; a pilot's mode is never resumed over.
+    failsafe: bool = False
 
 
 class MavsdkLink:
@@ -100,6 +108,8 @@ class MavsdkLink:
         self._offboard_seen = False
         self._expected_modes: set[str] = set()
         self.setpoints_sent = 0
+        self.last_heard_t = time.monotonic()
+        self.outage_ended_t = -math.inf
 
     # ------------------------------------------------------------------ connection
 
@@ -189,6 +199,7 @@ class MavsdkLink:
     # ------------------------------------------------------------------ telemetry handlers
 
     def _on_mode(self, mode) -> None:
+        self._heard()
         name = FlightMode(mode).name if not isinstance(mode, FlightMode) else mode.name
         t = self.telemetry
         t.flight_mode, t.mode_t = name, time.monotonic()
@@ -201,8 +212,24 @@ class MavsdkLink:
             return
         # Somebody else changed the mode: stop commanding now, before anything else runs.
         self._release()
-        self.control_loss = ControlLoss(time.monotonic(), name, "mode changed by pilot or autopilot")
-        log.warning("mode changed to %s by pilot or autopilot: companion stops commanding", name)
+        now = time.monotonic()
+        failsafe = name in FAILSAFE_MODES and now - self.outage_ended_t < OUTAGE_MODE_WINDOW_S
+        why = "autopilot failsafe during a link outage" if failsafe else "mode changed by pilot or autopilot"
+        self.control_loss = ControlLoss(now, name, why, failsafe)
+        log.warning("mode changed to %s (%s): companion stops commanding", name, why)
+
+    def _heard(self) -> None:
+        """Every message from the autopilot: notes the end of an outage (a silence > OUTAGE_S)."""
+        now = time.monotonic()
+        if now - self.last_heard_t > OUTAGE_S:
+            self.outage_ended_t = now
+            log.warning("link back after %.1f s of silence", now - self.last_heard_t)
+        self.last_heard_t = now
+
+    def resume_after_failsafe(self) -> None:
+        """Forget a failsafe control loss, so that offboard can start again (mission says resume)."""
+        if self.control_loss is not None and self.control_loss.failsafe:
+            self.control_loss = None
 
     def _on_armed(self, armed: bool) -> None:
         self.telemetry.armed = bool(armed)
@@ -217,6 +244,7 @@ class MavsdkLink:
         t.global_t = time.monotonic()
 
     def _on_local(self, pv) -> None:
+        self._heard()
         now = time.monotonic()
         pos = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
         self.telemetry.position_ned = pos
@@ -225,6 +253,7 @@ class MavsdkLink:
         self.history.add_position(now, pos)
 
     def _on_attitude(self, e) -> None:
+        self._heard()
         now = time.monotonic()
         yaw = math.radians(e.yaw_deg)
         self.telemetry.yaw, self.telemetry.attitude_t = yaw, now
@@ -262,6 +291,7 @@ class MavsdkLink:
         if self.control_loss is not None:
             raise LinkError("control was taken by the pilot or autopilot; not starting offboard again")
         self._offboard = self._offboard or OffboardAsync(self._system)
+        self._expected_modes.discard("OFFBOARD")
         await self._offboard.set_velocity_ned(self._mavsdk_setpoint(first))
         self._in_control = True
         self._offboard_seen = self.telemetry.flight_mode == "OFFBOARD"
