@@ -66,12 +66,18 @@ def main(ctx: click.Context, log_level: str) -> None:
 @click.option("--mission", "mission_path", required=True, type=click.Path(dir_okay=False), help="mission YAML")
 @click.option("--connect", "url", required=True, help="MAVSDK URL: udpin://0.0.0.0:14540, udpout://HOST:PORT, serial:///dev/ttyAMA0:921600")
 @click.option("--camera", "camera_spec", default="0", show_default=True,
-              help="OpenCV VideoCapture source: device index, file, RTSP URL or GStreamer pipeline")
+              help="OpenCV VideoCapture source: device index, file, RTSP URL or GStreamer pipeline; or "
+                   "render:mavlink, frames rendered from the pose the autopilot reports (for PX4 / ArduPilot SITL)")
+@click.option("--render-url", default=None,
+              help="with --camera render:mavlink: pymavlink URL of its own connection (default: beside a udpout:// --connect)")
+@click.option("--render-scenario", default=None,
+              help="with --camera render:mavlink: draw the obstacles of this scenario (name or YAML path) too")
 @click.option("--record-dir", default="runs", show_default=True, type=click.Path(file_okay=False),
               help="where the flight record folder goes")
 @click.option("--now", is_flag=True, help="land at once, whatever the mission's trigger says")
 @click.pass_context
-def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, record_dir: str, now: bool) -> None:
+def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, render_url: str | None,
+        render_scenario: str | None, record_dir: str, now: bool) -> None:
     """Connect to the autopilot and land on the mission's pad (at once, or on its trigger)."""
     _setup_logging(ctx.obj["log_level"])
     from .daemon import fly_landing, make_obstacle_detector
@@ -80,9 +86,9 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, recor
         # Everything that can be wrong with the files, before anything touches the vehicle.
         loaded = load_mission(mission_path, ["trigger.when=now"] if now else [])
         obstacle_detector = make_obstacle_detector(loaded)
+        frames = _frame_source(camera_spec, loaded, url, render_url, render_scenario)
     except CompanionError as exc:
         _fail(exc)
-    from .sensors.frames import VideoCaptureSource
     from .vehicle.mavsdk_link import MavsdkLink
 
     from pathlib import Path
@@ -93,7 +99,6 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, recor
         link = MavsdkLink(url, loaded.mission.link)
         try:
             await link.connect()
-            frames = VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s)
             return await fly_landing(loaded, link, frames, on_transition=PhasePrinter(sys.stdout), recorder=recorder,
                                      stop_requested=stop_on_signals(), obstacle_detector=obstacle_detector)
         finally:
@@ -175,6 +180,23 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
                    f"({ap['max_setpoint_gap_s'] * 1000:.0f} ms counting {ap['host_stalls']} freezes of this machine by its host)")
     r = outcome.result
     sys.exit(0 if r is not None and (r.landed or _stopped_cleanly(r)) else 1)
+
+
+def _frame_source(camera_spec: str, loaded, connect_url: str, render_url: str | None, render_scenario: str | None):
+    from .sensors.frames import VideoCaptureSource
+
+    if camera_spec != "render:mavlink":
+        return VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s)
+    from sitl.mavlink_camera import MavlinkRenderSource
+    from sitl.scenario import load_scenario
+
+    from .vehicle.landing_target import pymavlink_url
+
+    render_url = render_url or pymavlink_url(connect_url)
+    if render_url is None:
+        raise click.UsageError("--camera render:mavlink needs --render-url for this --connect URL")
+    scenario = load_scenario(render_scenario)[0] if render_scenario else None
+    return MavlinkRenderSource(render_url, loaded, scenario)
 
 
 def _stopped_cleanly(result) -> bool:

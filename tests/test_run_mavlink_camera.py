@@ -1,0 +1,36 @@
+"""`companion run --connect URL --camera render:mavlink` against the fake autopilot: the frames are
+rendered from the pose the autopilot reports over MAVLink, so the whole landing uses nothing but
+MAVLink (as against PX4 or ArduPilot SITL). The test process judges it by the simulator's truth."""
+
+import subprocess
+import sys
+
+from sitl.harness import SimulatedVehicle
+from sitl.host import pin, split_cores
+from sitl.scenario import load_scenario
+
+from .conftest import DEMO_MISSION, REPO
+
+
+def test_run_lands_on_a_simulator_with_nothing_but_mavlink(tmp_path, demo_mission):
+    scenario, _ = load_scenario("short_calm")
+    vehicle = SimulatedVehicle(scenario, demo_mission).start()
+    companion_cores, sim_cores = split_cores()
+    pin(vehicle.pid, sim_cores)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--mission", str(DEMO_MISSION),
+                                 "--connect", vehicle.url, "--camera", "render:mavlink", "--now",
+                                 "--record-dir", str(tmp_path)],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+        pin(proc.pid, companion_cores)
+        out, err = proc.communicate(timeout=180)
+    finally:
+        record = vehicle.stop()
+    print(out[-1500:])
+    assert proc.returncode == 0, err[-3000:]
+    assert "outcome: landed" in out
+    assert record.touchdown is not None
+    print(f"landing error {record.landing_error_m * 100:.1f} cm")
+    assert record.landing_error_m <= 0.10
+    # Only the companion commanded the vehicle, in OFFBOARD, as in a real flight.
+    assert any(m[1] == "OFFBOARD" and m[2] == "command" for m in record.mode_changes())
