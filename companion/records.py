@@ -1,7 +1,7 @@
 """Flight records: every landing writes one folder.
 
     log.jsonl    one JSON object a line: "frame" (capture and processing times, features seen,
-                 pad estimate and its sigma, height source), "obstacles" (detections and
+                 pad estimate, its sigma and position covariance, height source), "obstacles" (detections and
                  confirmed tracks), "control" (phase, vehicle position, setpoint), "event"
                  (transitions, holds, warnings, pad surface cells covered)
     summary.json the outcome, time per phase, holds, retries; the landing error where known
@@ -50,6 +50,9 @@ class FlightRecorder:
         if estimate is not None:
             obj["pad_ned"] = [round(float(v), 4) for v in estimate.position_ned]
             obj["pad_sigma_m"] = round(estimate.horizontal_sigma_m, 4)
+            c = estimate.covariance
+            # Position covariance, upper triangle: nn, ne, nd, ee, ed, dd (m^2).
+            obj["pad_cov"] = [float(f"{c[i, j]:.3g}") for i in range(3) for j in range(i, 3)]
         if height_source:
             obj["height_source"] = height_source
         self._write(obj)

@@ -24,6 +24,7 @@ from .camera import CameraModel
 from .config import LoadedMission
 from .errors import CompanionError
 from .geometry import wrap_pi
+from .estimation.obstacle_tracks import CONFIRM_WINDOW_S
 from .safety.occlusion import CELLS_PER_SIDE
 from .safety.overlap import boxes_overlap
 
@@ -119,6 +120,7 @@ class Replayer:
         self.safety = loaded.mission.safety
         self.pad_size = pad_geometry(loaded).size_m
         self._covered_since: float | None = None
+        self._over_pad: list[tuple[float, str]] = []
 
     def process(self, index: int, t: float, image: np.ndarray) -> tuple[ReplayRow, np.ndarray]:
         if image.shape[1] != self.camera.width or image.shape[0] != self.camera.height:
@@ -151,11 +153,15 @@ class Replayer:
             self._covered_since = t if self._covered_since is None else self._covered_since
         elif surface is not None and surface.judged:
             self._covered_since = None
+        over = []
         if obs is not None:
             margin_px = self.safety.margin_m * self.camera.fx / max(obs.range_m, 0.1)
-            for d in dets:
-                if boxes_overlap(obs.box_px, d.box, margin_px):
-                    return f"HOLD: {d.label} over the pad"
+            over = [d for d in dets if boxes_overlap(obs.box_px, d.box, margin_px)]
+        # As in the landing, one detection is not an obstacle: it takes confirm_detections frames
+        # with one over the pad within the tracker's confirmation window.
+        self._over_pad = [h for h in self._over_pad if t - h[0] <= CONFIRM_WINDOW_S] + ([(t, over[0].label)] if over else [])
+        if over and len(self._over_pad) >= self.safety.confirm_detections:
+            return f"HOLD: {over[0].label} over the pad"
         if self._covered_since is not None and t - self._covered_since >= self.safety.occlusion_confirm_s:
             return f"HOLD: pad occluded ({100 * surface.covered_fraction:.0f}% covered)"
         return ""

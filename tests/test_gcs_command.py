@@ -51,7 +51,7 @@ def test_the_ground_stations_command_starts_the_landing():
     gcs = {}
 
     def started(vehicle):
-        gcs["station"] = GroundStation(f"udpout:127.0.0.1:{vehicle.port}", send_after_s=6.0)
+        gcs["station"] = GroundStation(f"udpout:127.0.0.1:{vehicle.port}", send_after_s=4.0)
         gcs["station"].start()
 
     out = fly("gcs_command", on_started=started)

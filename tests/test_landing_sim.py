@@ -121,7 +121,9 @@ def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(t
     log = [json.loads(line) for line in (folder / "log.jsonl").read_text().splitlines()]
     kinds = {r["kind"] for r in log}
     assert {"frame", "control", "event"} <= kinds <= {"frame", "control", "event", "obstacles"}
-    assert [r["phase"] for r in log if r["kind"] == "event"][-1] == "landed"
+    seen = [r for r in log if r["kind"] == "frame" and "pad_ned" in r]
+    assert seen and len(seen[-1]["pad_cov"]) == 6 and seen[-1]["pad_cov"][0] > 0  # the estimate's covariance
+    assert [r["phase"] for r in log if r["kind"] == "event" and r["event"] == "transition"][-1] == "landed"
     assert json.loads((folder / "summary.json").read_text())["outcome"] == "landed"
     report = folder / "report.png"
     first = report.stat().st_size
@@ -160,6 +162,8 @@ def _speed_rms_while_centring(out, settle_s=3.0):
 def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
     from .conftest import with_settings
 
+    from .conftest import load_mission_for
+
     on = fly("latency_150ms")
     report("latency_150ms, compensation on", on)
     assert on.result.outcome is Phase.LANDED and on.landing_error_m <= 0.10
@@ -167,13 +171,13 @@ def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
     # No sustained oscillation: the vehicle sits still over the pad in the last seconds.
     cd = [t.t for t in on.result.transitions if t.phase is Phase.TOUCHDOWN][0]
     still = on.record.horizontal_speed_rms(cd - 4.0, cd)
-    off_mission = with_settings(demo_mission, estimation={"latency_compensation": False})
+    off_mission = with_settings(load_mission_for("latency_150ms"), estimation={"latency_compensation": False})
     from sitl.run import simulate
     from sitl.scenario import load_scenario
     import asyncio
 
     scenario, path = load_scenario("latency_150ms")
-    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 45.0}), path))
+    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 30.0}), path))
     rms_off = _speed_rms_while_centring(off)
     print(f"\nlatency 150 +- 30 ms: compensation on: landing error {on.landing_error_m * 100:.1f} cm, "
           f"horizontal speed RMS while centring {rms_on:.3f} m/s, last 4 s {still:.3f} m/s; "

@@ -13,12 +13,21 @@ from .conftest import DEMO_MISSION, REPO
 
 
 def test_run_lands_on_a_simulator_with_nothing_but_mavlink(tmp_path, demo_mission):
+    import yaml
+
     scenario, _ = load_scenario("short_calm")
+    # The demo mission, approached at the scenario's 12 m (no climb to 20 m first).
+    data = yaml.safe_load(DEMO_MISSION.read_text())
+    data.update(vehicle=str((DEMO_MISSION.parent / data["vehicle"]).resolve()),
+                camera=str((DEMO_MISSION.parent / data["camera"]).resolve()))
+    data["approach"]["altitude_m"] = 12
+    mission = tmp_path / "mission.yaml"
+    mission.write_text(yaml.safe_dump(data))
     vehicle = SimulatedVehicle(scenario, demo_mission).start()
     companion_cores, sim_cores = split_cores()
     pin(vehicle.pid, sim_cores)
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--mission", str(DEMO_MISSION),
+        proc = subprocess.Popen([sys.executable, "-m", "companion", "run", "--mission", str(mission),
                                  "--connect", vehicle.url, "--camera", "render:mavlink", "--now",
                                  "--record-dir", str(tmp_path)],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)

@@ -96,10 +96,11 @@ class PadSafetyMonitor:
                     seen = self.tracks_seen.setdefault(tr.id, {"label": tr.label, "closest_to_pad_m": d})
                     seen["label"] = tr.label
                     seen["closest_to_pad_m"] = round(min(seen["closest_to_pad_m"], d), 3)
+                    seen["last_to_pad_m"] = round(d, 3)
             return confirmed
 
     def summary(self) -> dict:
-        """What the monitor saw: confirmed tracks (label, closest approach to the pad's edge)."""
+        """What the monitor saw: confirmed tracks (label, closest and last distance to the pad's edge)."""
         with self._lock:
             return {"tracks": {str(k): dict(v) for k, v in self.tracks_seen.items()}, "frames": self.frames_seen}
 

@@ -6,3 +6,4 @@ wind: {speed_m_s: 3.0, from_direction_deg: 200, gust_sigma_m_s: 0.6, gust_tau_s:
 camera:
   latency_s: 0.15
   jitter_s: 0.03
+mission_overrides: [approach.altitude_m=15]

@@ -4,7 +4,7 @@ seed: 11
 start: {north_m: -3, east_m: 2, height_m: 10, heading_deg: 0}
 obstacles:
   - kind: person
-    appears_below_height_m: 8.8
+    appears_below_height_m: 8.3
     speed_m_s: 1.2
     path:
       - {north_m: 0.3, east_m: 4.5}
