@@ -1,7 +1,11 @@
 """`companion` command line: thin verbs over the library.
 
-    companion run --mission M --connect URL [--camera SPEC]   land a real vehicle now
+    companion run --mission M --connect URL [--camera SPEC]   land a real vehicle (now or on its trigger)
     companion sim --mission M [--scenario S] [--json]         the same landing, simulated
+    companion safety-study [--runs N]                         seeded random safety scenarios, one table
+    companion replay VIDEO --mission M                        the perception on a recorded flight
+    companion bench | ranging | report DIR | reference        figures, and the configuration reference
+    companion calibrate | make-board | make-pad               camera calibration, printable sheets
 """
 
 from __future__ import annotations

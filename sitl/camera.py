@@ -106,21 +106,29 @@ class CameraSimulator:
         else:
             img = self.renderer.render(pose, truth.pad_ned, truth.obstacles)
             if self.ground_truth is not None:
-                dets = self.ground_truth.frame(truth.obstacles, lambda pts: self._project(pose, pts))
+                dets = self.ground_truth.frame(truth.obstacles, lambda pts: self._project(pose, pts), self._distort)
         img = self._impair(img, stamp - self._t0)
         self.frames_rendered += 1
         return img, stamp, dets
 
     def _project(self, pose, points_ned: np.ndarray) -> np.ndarray:
-        """NED points -> distorted pixels of this frame (NaN behind the camera)."""
+        """NED points -> ideal (pinhole, undistorted) pixels of this frame (NaN behind the camera)."""
         cam = (np.asarray(points_ned, float) - pose.position_ned) @ pose.rotation_cam_from_ned.T
         out = np.full((len(cam), 2), np.nan)
         front = cam[:, 2] > 0.05
         if front.any():
-            cm = self.renderer.camera
-            px, _ = cv2.projectPoints(cam[front], np.zeros(3), np.zeros(3), cm.matrix, cm.distortion)
-            out[front] = px.reshape(-1, 2)
+            k = self.renderer.camera.matrix
+            out[front] = (cam[front, :2] / cam[front, 2:3]) @ k[:2, :2].T + k[:2, 2]
         return out
+
+    def _distort(self, ideal_px: np.ndarray) -> np.ndarray:
+        """Ideal pixels -> the pixels where the lens puts them (valid inside the image)."""
+        cm = self.renderer.camera
+        k = cm.matrix
+        norm = (np.asarray(ideal_px, float) - k[:2, 2]) / np.diag(k)[:2]
+        rays = np.column_stack([norm, np.ones(len(norm))])
+        px, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), k, cm.distortion)
+        return px.reshape(-1, 2)
 
     def _impair(self, img: np.ndarray, t: float) -> np.ndarray:
         cfg = self.cfg

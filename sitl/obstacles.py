@@ -141,10 +141,13 @@ class GroundTruthDetections:
         self.rng = np.random.default_rng(seed + 7)
         self.labels = sorted({o.detector_label for o in obstacles if o.detector_label} | {FALSE_ALARM_LABEL})
 
-    def frame(self, states: np.ndarray, project) -> list[tuple[float, float, float, float, float, int]]:
-        """project: (N, 3) NED points -> (N, 2) pixels of this frame (NaN behind the camera).
-        Returns (x1, y1, x2, y2, score, label index) boxes."""
+    def frame(self, states: np.ndarray, project, distort) -> list[tuple[float, float, float, float, float, int]]:
+        """project: (N, 3) NED points -> (N, 2) ideal pinhole pixels of this frame (NaN behind the
+        camera); distort: ideal -> distorted pixels, valid inside the image. The footprint is
+        clipped to the image in the ideal view first: a lens model evaluated far outside its
+        field of view folds points back into the image. Returns (x1, y1, x2, y2, score, label)."""
         w, h = self.size
+        view = np.array([[0, 0], [w, 0], [w, h], [0, h]], np.float32)
         out = []
         for o, st in zip(self.obstacles, states):
             if st[0] < 0.5 or o.detector_label is None:
@@ -153,16 +156,20 @@ class GroundTruthDetections:
             px = project(np.column_stack([corners, np.zeros(4)]))
             if not np.all(np.isfinite(px)):
                 continue
-            x1, y1 = px.min(axis=0)
-            x2, y2 = px.max(axis=0)
-            area = (x2 - x1) * (y2 - y1)
-            cx1, cy1, cx2, cy2 = max(x1, 0), max(y1, 0), min(x2, w - 1), min(y2, h - 1)
-            if cx2 <= cx1 or cy2 <= cy1 or (cx2 - cx1) * (cy2 - cy1) < self.cfg.min_visible_fraction * area:
+            hull = cv2.convexHull(px.astype(np.float32))
+            full = cv2.contourArea(hull)
+            seen, clipped = cv2.intersectConvexConvex(hull, view)
+            if clipped is None or full <= 0 or seen < self.cfg.min_visible_fraction * full:
                 continue
             if self.rng.random() < self.cfg.miss_probability:
                 continue
+            poly = clipped.reshape(-1, 2).astype(float)
+            edges = np.concatenate([np.linspace(a, b, 8, endpoint=False) for a, b in zip(poly, np.roll(poly, -1, axis=0))])
+            dpx = distort(edges)  # straight edges curve through the lens
+            x1, y1 = np.clip(dpx.min(axis=0), 0, [w - 1, h - 1])
+            x2, y2 = np.clip(dpx.max(axis=0), 0, [w - 1, h - 1])
             noise = self.rng.normal(0.0, self.cfg.box_noise_px, 4) if self.cfg.box_noise_px > 0 else np.zeros(4)
-            b = np.array([cx1, cy1, cx2, cy2]) + noise
+            b = np.array([x1, y1, x2, y2]) + noise
             out.append((*map(float, b), 0.9, self.labels.index(o.detector_label)))
         for _ in range(self.rng.poisson(self.cfg.false_alarms_per_frame)):
             bw, bh = self.rng.uniform(20, 120, 2)

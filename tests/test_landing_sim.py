@@ -134,8 +134,8 @@ def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(t
     # The camera stream was recorded; `companion replay` runs the perception over it.
     video = folder / "camera.mp4"
     assert video.is_file() and (folder / "camera.csv").is_file()
-    proc = subprocess.run([sys.executable, "-m", "companion", "replay", str(video), "--mission", "missions/demo.yaml"],
-                          capture_output=True, text=True, timeout=300, cwd=REPO)
+    proc = subprocess.run([sys.executable, "-m", "companion", "replay", str(video), "--mission", "missions/demo.yaml",
+                           "--no-obstacles"], capture_output=True, text=True, timeout=300, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     print(proc.stdout.strip())
     import csv
@@ -177,7 +177,7 @@ def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
     import asyncio
 
     scenario, path = load_scenario("latency_150ms")
-    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 30.0}), path))
+    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 20.0}), path))
     rms_off = _speed_rms_while_centring(off)
     print(f"\nlatency 150 +- 30 ms: compensation on: landing error {on.landing_error_m * 100:.1f} cm, "
           f"horizontal speed RMS while centring {rms_on:.3f} m/s, last 4 s {still:.3f} m/s; "

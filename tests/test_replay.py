@@ -51,3 +51,25 @@ def test_replay_refuses_frames_of_another_size_by_name(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "companion", "replay", str(frames), "--mission", str(DEMO_MISSION),
                            "--no-obstacles"], capture_output=True, text=True, timeout=120, cwd=REPO)
     assert proc.returncode == 2 and "640x480" in proc.stderr and "1280x720" in proc.stderr
+
+
+def test_replay_runs_the_shipped_model_and_alerts_on_a_person_over_the_pad(tmp_path, demo_mission):
+    from companion.daemon import make_obstacle_detector
+    from companion.replay import replay
+
+    cam = CameraModel.from_config(demo_mission.camera)
+    pad = ArucoPadGeometry.from_config(demo_mission.mission.pad.aruco)
+    person = SimObstacle(kind="person", size_m=(1.5, 1.5), path=(ObstacleWaypoint(north_m=0.5, east_m=0.9),))
+    renderer = SceneRenderer(cam, pad, (0.0, 0.0), math.radians(30), seed=5, obstacles=(person,))
+    frames = tmp_path / "frames"
+    frames.mkdir()
+    for i in range(8):
+        pose = camera_pose([0.0, 0.0, -4.0 + 0.02 * i], 0.0, 0.0, math.radians(30),
+                           demo_mission.vehicle.camera_mount.offset_frd_m, 0.0)
+        cv2.imwrite(str(frames / f"{i:04d}.png"), renderer.render(pose, None, np.array([[1.0, 0.5, 0.9, 0.5]])))
+    summary = replay(frames, demo_mission, tmp_path / "out", make_obstacle_detector(demo_mission))
+    rows = list(csv.DictReader(open(tmp_path / "out" / "frames.csv")))
+    print(summary, [r["obstacles"] for r in rows])
+    assert sum("person" in r["obstacles"] for r in rows) >= 6
+    assert rows[-1]["alert"] == "HOLD: person over the pad"
+    assert not rows[0]["alert"]  # one detection is not yet an obstacle

@@ -3,3 +3,4 @@ description: the pad is on a vehicle moving east at 0.5 m/s; the estimator follo
 seed: 8
 start: {north_m: -6, east_m: 2, height_m: 12, heading_deg: 0}
 pad: {velocity_north_m_s: 0.0, velocity_east_m_s: 0.5}
+mission_overrides: [approach.altitude_m=12]

@@ -4,3 +4,4 @@ seed: 5
 start: {north_m: -6, east_m: 4, height_m: 12, heading_deg: 0}
 pilot:
   - {below_height_m: 6.0, while_mode: OFFBOARD, set_mode: POSCTL}
+mission_overrides: [approach.altitude_m=12]

@@ -5,3 +5,4 @@ start: {north_m: -8, east_m: 6, height_m: 12, heading_deg: 0}
 camera:
   blackouts:
     - {below_height_m: 5.0, duration_s: 3.0}
+mission_overrides: [approach.altitude_m=12]
