@@ -276,7 +276,7 @@ class SafetyConfig(Strict):
     prediction_horizon_s: NonNegFloat = 2.0
     """A tracked obstacle whose predicted path enters the margin within this horizon holds the descent
     before it arrives."""
-    confirm_detections: Annotated[int, Field(ge=1)] = 3
+    confirm_detections: Annotated[int, Field(ge=1)] = 4
     """Detections that make a confirmed obstacle track, and how long an obstacle last seen in view is
     remembered (one that left the view is kept until its place is seen again)."""
     track_lost_after_s: PositiveFloat = 1.0

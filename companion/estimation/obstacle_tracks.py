@@ -32,7 +32,10 @@ MAX_JUMP_M = 1.0
 # A track is confirmed by enough detections close together in time (M of N): false alarms
 # scattered over the view do not add up to an obstacle; a tentative track unseen this long goes.
 CONFIRM_WINDOW_S = 0.6
-CONFIRM_HIT_RATIO = 0.5  # and in at least this share of the detector's frames since it began
+CONFIRM_HIT_RATIO = 0.6  # and in at least this share of the detector's frames since it began
+# A detection this many times larger or smaller than the track's last whole one is something else
+# (false alarms come in all sizes); a box cut by the image border may be any smaller size.
+MAX_SIZE_RATIO = 2.5
 TENTATIVE_TIMEOUT_S = 0.35
 MAX_OBSTACLE_SPEED_M_S = 4.0
 
@@ -201,6 +204,9 @@ class GroundTracker:
         could have gone since the track was last seen."""
         reach = MAX_JUMP_M + MAX_OBSTACLE_SPEED_M_S * (t - tr.last_seen_t) + tr.radius_m
         if np.linalg.norm(np.asarray(fp.centre_ne) - tr.position_ne) > reach:
+            return 1e9
+        ratio = fp.radius_m / max(tr.radius_m, 1e-3)
+        if ratio > MAX_SIZE_RATIO or (ratio < 1 / MAX_SIZE_RATIO and not fp.truncated):
             return 1e9
         return tr.mahalanobis2(fp)
 
