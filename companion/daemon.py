@@ -10,7 +10,9 @@ from .config import LoadedMission
 from .errors import ConfigError
 from .estimation.ground import GroundProjector
 from .landing.autopilot_landing import AutopilotLandingMachine
-from .landing.phases import LandingResult, LandingStateMachine
+from .landing.phases import LandingResult, LandingStateMachine, Phase
+
+OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
 from .pads import ArucoPadGeometry
 from .perception.aruco_pad import ArucoPadDetector
 from .perception.onnx_models import DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector, load_labels
@@ -76,10 +78,15 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
                                   m.estimation, camera, link.rangefinder, recorder,
                                   PadSurfaceCheck(pad_geometry(loaded), camera) if monitor else None, monitor)
     watchers = []
+    machine = None
     if monitor is not None and detector is not None:
+        # Obstacles matter from the descent on; flying to the pad, the detector idles.
+        def active():
+            return machine is not None and machine.phase in OBSTACLE_PHASES
+
         watchers.append(ObstaclePerception(frames, detector, link.history, GroundProjector(camera, loaded.vehicle.camera_mount),
                                            monitor, pipeline, lambda: ground_down(pipeline), m.safety.margin_m,
-                                           m.safety.obstacles.rate_hz, recorder))
+                                           m.safety.obstacles.rate_hz, recorder, active))
     pipeline.start()
     for w in watchers:
         w.start()

@@ -202,8 +202,10 @@ class ObstaclePerception:
 
     def __init__(self, frames: FrameSource, detector, history: StateHistory, projector: GroundProjector,
                  monitor: PadSafetyMonitor, pad: PerceptionPipeline, ground_down_m, margin_m: float,
-                 rate_hz: float, recorder=None):
-        """ground_down_m(): the local down coordinate of the ground at the pad, or None."""
+                 rate_hz: float, recorder=None, active=None):
+        """ground_down_m(): the local down coordinate of the ground at the pad, or None.
+        active(): whether obstacles matter now (not while flying to the pad): the detector
+        idles otherwise, leaving the core to the control loop."""
         self.frames = frames
         self.detector = detector
         self.history = history
@@ -214,6 +216,7 @@ class ObstaclePerception:
         self.margin_m = margin_m
         self.period = 1.0 / rate_hz
         self.recorder = recorder
+        self.active = active or (lambda: True)
         self.error: BaseException | None = None
         self.frames_processed = 0
         self._task: asyncio.Task | None = None
@@ -279,7 +282,8 @@ class ObstaclePerception:
                     continue
                 seq = frame.seq
                 started = time.monotonic()
-                await asyncio.to_thread(self.process, frame.image, frame.timestamp)
+                if self.active():
+                    await asyncio.to_thread(self.process, frame.image, frame.timestamp)
                 await asyncio.sleep(max(0.0, started + self.period - time.monotonic()))
         except asyncio.CancelledError:
             raise
