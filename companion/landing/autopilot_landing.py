@@ -122,11 +122,7 @@ class AutopilotLandingMachine(LandingStateMachine):
         self.ctx.clear_since = None
         self.ctx.last_reason = verdict.reason
         if self._timed_out(s.hold_timeout_s):
-            action = self.m.fallback if s.abort_to == "fallback" else s.abort_to
-            why = f"abort, pad not clear for {s.hold_timeout_s:g} s ({self.ctx.last_reason})"
-            if action == "land":
-                action, why = "hold", why + ", not landing on it"
-            await self.switch_to_fallback(why, action)
+            await self.abort_safety_hold()
 
     # ------------------------------------------------------------------ main loop
 

@@ -342,6 +342,15 @@ class LandingStateMachine:
                 log.error("LAND refused too: the autopilot's offboard-loss failsafe will act")
         return True
 
+    async def abort_safety_hold(self) -> bool:
+        """A hold that timed out: to safety.abort_to, never LAND onto what blocked the pad."""
+        s = self.m.safety
+        action = self.m.fallback if s.abort_to == "fallback" else s.abort_to
+        why = f"abort, pad not clear for {s.hold_timeout_s:g} s ({self.ctx.last_reason})"
+        if action == "land":
+            action, why = "hold", why + ", not landing on it"
+        return await self.switch_to_fallback(why, action)
+
     async def switch_to_pilot_override(self) -> bool:
         loss = self.link.control_loss
         self._enter(Phase.PILOT_OVERRIDE, f"mode changed to {loss.mode}; companion stopped", "warning")
@@ -466,11 +475,7 @@ class LandingStateMachine:
             self.ctx.clear_since = None
             self.ctx.last_reason = verdict.reason
         if self._timed_out(s.hold_timeout_s):
-            action = self.m.fallback if s.abort_to == "fallback" else s.abort_to
-            why = f"abort, pad not clear for {s.hold_timeout_s:g} s ({self.ctx.last_reason})"
-            if action == "land":
-                action, why = "hold", why + ", not landing on it"
-            await self.switch_to_fallback(why, action)
+            await self.abort_safety_hold()
             return
         pos = self.position()
         est = self.pipeline.estimate
