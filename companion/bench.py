@@ -49,9 +49,9 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
     from sitl.render import SceneRenderer, camera_pose  # rendered input only; the stages are the product's
 
     cam = CameraModel.from_config(loaded.camera)
-    from .pads import ArucoPadGeometry
+    from .pads import pad_geometry_of
 
-    pad = ArucoPadGeometry.from_config(loaded.mission.pad.aruco)
+    pad = pad_geometry_of(loaded.mission.pad)
     heading = math.radians(loaded.mission.pad.heading_deg)
     renderer = SceneRenderer(cam, pad, (0.0, 0.0), heading)
     mount = loaded.vehicle.camera_mount
@@ -81,7 +81,16 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
         p = v[1]
         return (rot_ned_from_body(p.roll, p.pitch, p.yaw) @ r_bc).T @ np.array([0.0, 0.0, 1.0])
 
-    stage("ArUco pad detection + PnP", lambda v: detector.detect(v[0], 0.0, gravity(v)), views)
+    if loaded.mission.pad.type == "pattern":
+        # The budget is per 640x480 frame through the network's 320 px input.
+        small = [cv2.resize(v[0], (640, 480), interpolation=cv2.INTER_AREA) for v in views]
+        stage(f"pattern detector network (640x480 frame, {detector.track.input_size} px input, {threads} thr)",
+              detector.track.detect, small)
+        stage(f"pattern detector network (whole frame, {detector.search.input_size} px input, while searching)",
+              detector.search.detect, [v[0] for v in views[: max(5, frames // 4)]])
+        stage("pattern pad: window + network + positioning + PnP", lambda v: detector.detect(v[0], 0.0, gravity(v)), views)
+    else:
+        stage("ArUco pad detection + PnP", lambda v: detector.detect(v[0], 0.0, gravity(v)), views)
     try:
         obstacle = _obstacle_detector(loaded, threads)
         stage(f"obstacle detector ({obstacle.input_size} px input, {threads} thr)", lambda v: obstacle.detect(v[0]),

@@ -45,6 +45,12 @@ class CameraModel:
         return cv2.undistortPoints(pts, self.matrix, self.distortion, None, None, self.matrix,
                                    UNDISTORT_CRITERIA).reshape(-1, 2)
 
+    def project(self, points: np.ndarray, rvec, tvec) -> np.ndarray:
+        """Points (N, 3) in a frame at pose (rvec, tvec) -> distorted pixels (N, 2)."""
+        px, _ = cv2.projectPoints(np.asarray(points, np.float64).reshape(-1, 1, 3), np.asarray(rvec, np.float64),
+                                  np.asarray(tvec, np.float64), self.matrix, self.distortion)
+        return px.reshape(-1, 2)
+
     def undistort_image(self, image: np.ndarray) -> np.ndarray:
         # Precomputed maps: remap costs a third of cv2.undistort per frame.
         if self._undistort_maps is None:

@@ -6,6 +6,7 @@
     companion replay VIDEO --mission M                        the perception on a recorded flight
     companion bench | ranging | report DIR | reference        figures, and the configuration reference
     companion calibrate | make-board | make-pad               camera calibration, printable sheets
+    companion make-dataset | train | eval                     the pattern-pad detector: data, training, metrics
 """
 
 from __future__ import annotations
@@ -234,7 +235,9 @@ def ranging(mission_path: str, seed: int) -> None:
     except CompanionError as exc:
         _fail(exc)
     rows = ranging_table(loaded, seed=seed)
-    click.echo(f"height above pad, {loaded.mission.pad.aruco.size_m} m ArUco pad, camera {loaded.camera.image_size[0]}x"
+    from .pads import pad_geometry_of
+
+    click.echo(f"height above pad, {pad_geometry_of(loaded.mission.pad).size_m} m {loaded.mission.pad.type} pad, camera {loaded.camera.image_size[0]}x"
                f"{loaded.camera.image_size[1]} (median of the views in which the pad was found)")
     click.echo(format_table(rows))
 
@@ -357,17 +360,24 @@ def make_pad(mission_path, out_stem):
     """Write the mission's pad as a printable sheet (PNG and PDF, true scale)."""
     from pathlib import Path
 
-    from .pads import ArucoPadGeometry
+    from .pads import SMALL_HALF_SIDE, ArucoPadGeometry, pad_geometry_of
     from .printing import write_sheet
 
     try:
         loaded = load_mission(mission_path)
     except CompanionError as exc:
         _fail(exc)
-    pad = ArucoPadGeometry.from_config(loaded.mission.pad.aruco)
+    pad = pad_geometry_of(loaded.mission.pad)
     img = pad.draw(px_per_m=150 / 0.0254)
-    markers = ", ".join(f"id {m.id}: {m.size_m * 1000:.0f} mm at ({m.x_m * 1000:+.0f}, {m.y_m * 1000:+.0f}) mm" for m in pad.markers)
-    caption = f"ArUco pad {pad.size_m * 1000:.0f} mm, {pad.dictionary_name}; top edge = pad heading; {markers}"
+    if isinstance(pad, ArucoPadGeometry):
+        markers = ", ".join(f"id {m.id}: {m.size_m * 1000:.0f} mm at ({m.x_m * 1000:+.0f}, {m.y_m * 1000:+.0f}) mm"
+                            for m in pad.markers)
+        caption = f"ArUco pad {pad.size_m * 1000:.0f} mm, {pad.dictionary_name}; top edge = pad heading; {markers}"
+    else:
+        centres = ", ".join(f"({x * 1000:+.0f}, {y * 1000:+.0f})" for x, y in pad.marker_centres_m)
+        caption = (f"Pattern pad {pad.size_m * 1000:.0f} mm, outer ring {pad.pad_ring_radius_m * 2000:.0f} mm; "
+                   f"small patterns {SMALL_HALF_SIDE * 2 * pad.size_m * 1000:.0f} mm at {centres} mm "
+                   f"(x to the top edge = heading, y right); landing point = centre")
     for p in write_sheet(img, (pad.size_m, pad.size_m), Path(out_stem), caption):
         click.echo(f"wrote {p}")
 
@@ -485,3 +495,84 @@ def replay(source, mission_path, out_dir, no_obstacles):
         _fail(exc)
     click.echo(f"{summary['frames']} frames, pad found in {summary['pad_found']}, hold alerts in "
                f"{summary['alert_frames']}; wrote {summary['video']} and {summary['csv']}")
+
+
+@main.command("make-dataset")
+@click.option("--split", type=click.Choice(["train", "test"]), default="train", show_default=True,
+              help="train: the training conditions; test: the held-out set (another seed, harder conditions)")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="default: data/pattern_<split>")
+@click.option("--images", type=int, default=None, help="default: the experiment's count")
+@click.option("--seed", type=int, default=None, help="default: the split's seed")
+def make_dataset(split, out_dir, images, seed):
+    """Render synthetic pattern-pad scenes with COCO labels (copy-paste, seed 000 §3.1)."""
+    from pathlib import Path
+
+    from .training.experiment import EXPERIMENTS, TEST_DIR, TEST_IMAGES, TEST_SEED
+    from .training.synthetic import HARD_CONDITIONS, TRAIN_CONDITIONS, write_dataset
+
+    exp = EXPERIMENTS["ayolox"]
+    if split == "train":
+        defaults = (exp.data_dir, exp.train_images, exp.train_seed, TRAIN_CONDITIONS)
+    else:
+        defaults = (TEST_DIR, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
+    out = Path(out_dir) if out_dir else defaults[0]
+    path = write_dataset(out, images or defaults[1], defaults[2] if seed is None else seed, defaults[3])
+    click.echo(f"wrote {path}")
+
+
+@main.command()
+@click.option("--exp", "exp_name", default="ayolox", show_default=True, help="experiment (companion/training/experiment.py)")
+@click.option("--epochs", type=int, default=None, help="override the experiment's epochs (quick trials)")
+def train(exp_name, epochs):
+    """Train the pattern-pad detector on CPU and export ONNX (needs the `train` extra: torch)."""
+    import dataclasses
+
+    from .training.experiment import EXPERIMENTS
+
+    if exp_name not in EXPERIMENTS:
+        click.echo(f"error: unknown experiment {exp_name!r} (known: {', '.join(EXPERIMENTS)})", err=True)
+        sys.exit(2)
+    try:
+        from .training.trainer import train as run_training
+    except ImportError as exc:
+        click.echo(f"error: training needs torch: pip install -e '.[train]' ({exc})", err=True)
+        sys.exit(2)
+    exp = EXPERIMENTS[exp_name]
+    if epochs is not None:
+        exp = dataclasses.replace(exp, epochs=epochs)
+    summary = run_training(exp)
+    click.echo(f"wrote {exp.output} ({summary['parameters']} parameters, {summary['training_minutes']} min)")
+
+
+@main.command("eval")
+@click.option("--model", "models", multiple=True, type=click.Path(dir_okay=False),
+              help="ONNX model(s); default: the shipped A-YOLOX model and its no-CBAM baseline")
+@click.option("--test-dir", type=click.Path(file_okay=False), default=None, help="COCO test set; default: data/pattern_test "
+              "(rendered first if missing)")
+@click.option("--threads", default=2, show_default=True, help="onnxruntime intra-op threads")
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the figures as JSON")
+def evaluate_models(models, test_dir, threads, json_out):
+    """COCO metrics of the pattern-pad detector(s) on the held-out synthetic test set, and latency."""
+    import dataclasses
+    from pathlib import Path
+
+    from .training.evaluation import evaluate, format_table
+    from .training.experiment import EXPERIMENTS, TEST_DIR, TEST_IMAGES, TEST_SEED
+    from .training.synthetic import HARD_CONDITIONS, write_dataset
+
+    test = Path(test_dir) if test_dir else TEST_DIR
+    if not (test / "annotations.json").is_file():
+        if test_dir:
+            click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
+            sys.exit(2)
+        write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
+    named = [(Path(m).stem, Path(m)) for m in models] or [(e.name, e.output) for e in EXPERIMENTS.values()]
+    missing = [str(p) for _, p in named if not p.is_file()]
+    if missing:
+        click.echo(f"error: model file not found: {', '.join(missing)}", err=True)
+        sys.exit(2)
+    rows = [evaluate(n, p, test, threads=threads) for n, p in named]
+    click.echo(f"test set: {test} (held-out seed, harder conditions); latency: median per 640x480 frame, {threads} threads")
+    click.echo(format_table(rows))
+    if json_out:
+        Path(json_out).write_text(json.dumps([dataclasses.asdict(r) for r in rows], indent=1))

@@ -125,9 +125,26 @@ class ArucoPadConfig(Strict):
         return self
 
 
+class PatternPadConfig(Strict):
+    size_m: PositiveFloat = 1.0
+    """Side of the square pad, metres (the printed sheet); the pattern scales with it."""
+    model: Path | None = None
+    """ONNX pad detector (relative to the mission file); default: the shipped A-YOLOX model."""
+    score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.3
+    """Detections below this score are ignored."""
+    acquisition_input_size: Annotated[int, Field(ge=128, le=1280, multiple_of=32)] = 640
+    """Network input for whole-frame passes (finding the pad, and after losing it): larger finds it
+    from higher up, at four times the cost of the tracking input when doubled."""
+    tracking_input_size: Annotated[int, Field(ge=128, le=1280, multiple_of=32)] = 320
+    """Network input for the window around the pad once found (seen at full resolution)."""
+    threads: Annotated[int, Field(ge=1, le=16)] = 2
+    """onnxruntime intra-op threads."""
+
+
 class PadConfig(Strict):
-    type: Literal["aruco"] = "aruco"
-    """Pad type: aruco (seed 001's four-marker pad, plus a centre marker)."""
+    type: Literal["aruco", "pattern"] = "aruco"
+    """Pad type: aruco (seed 001's four-marker pad, plus a centre marker) or pattern (seed 000's
+    nested square-and-circle pattern, found by the learned detector)."""
     latitude_deg: Annotated[float, Field(ge=-90, le=90)]
     """Surveyed pad centre, WGS84 latitude."""
     longitude_deg: Annotated[float, Field(ge=-180, le=180)]
@@ -136,6 +153,8 @@ class PadConfig(Strict):
     """Heading of the pad's x axis, degrees from north; the vehicle lands facing it."""
     aruco: ArucoPadConfig = ArucoPadConfig()
     """The ArUco pad's layout (when type is aruco)."""
+    pattern: PatternPadConfig = PatternPadConfig()
+    """The pattern pad and its detector (when type is pattern)."""
 
 
 class ApproachConfig(Strict):
@@ -174,6 +193,9 @@ class AlignmentConfig(Strict):
     """Heading error to the pad's heading within which the vehicle is aligned."""
     timeout_s: PositiveFloat = 20.0
     """Retry if not aligned within this time."""
+    heading_search_min_height_m: PositiveFloat = 4.0
+    """A pad whose heading shows only from closer (the pattern pad's small triangle) is descended
+    to, centred, until its heading is seen, but not below this height above it."""
 
 
 class PidConfig(Strict):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -11,9 +12,7 @@ from .errors import ConfigError
 from .estimation.ground import GroundProjector
 from .landing.autopilot_landing import AutopilotLandingMachine
 from .landing.phases import LandingResult, LandingStateMachine, Phase
-
-OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
-from .pads import ArucoPadGeometry
+from .pads import pad_geometry_of
 from .perception.aruco_pad import ArucoPadDetector
 from .perception.onnx_models import DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector, load_labels
 from .pipeline import ObstaclePerception, PerceptionPipeline
@@ -22,20 +21,28 @@ from .safety.monitor import PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
 from .sensors.frames import FrameSource
 
+OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
+
 
 def pad_geometry(loaded: LoadedMission):
-    """The pad's geometry for the mission's pad type (one place to add pad types)."""
-    pad = loaded.mission.pad
-    if pad.type == "aruco":
-        return ArucoPadGeometry.from_config(pad.aruco)
-    raise ValueError(f"unknown pad type {pad.type!r}")
+    return pad_geometry_of(loaded.mission.pad)
 
 
 def make_pad_detector(loaded: LoadedMission):
+    """The mission's pad sensor (one place per pad type)."""
     camera = CameraModel.from_config(loaded.camera)
-    if loaded.mission.pad.type == "aruco":
+    pad = loaded.mission.pad
+    if pad.type == "aruco":
         return ArucoPadDetector(pad_geometry(loaded), camera)
-    raise ValueError(f"unknown pad type {loaded.mission.pad.type!r}")
+    if pad.type == "pattern":
+        from .perception.pattern_pad import DEFAULT_PATTERN_MODEL, PatternPadDetector
+
+        cfg = pad.pattern
+        model = (loaded.path.parent / cfg.model).resolve() if cfg.model else DEFAULT_PATTERN_MODEL
+        threads = min(cfg.threads, len(os.sched_getaffinity(0)))
+        return PatternPadDetector(pad_geometry(loaded), camera, model, cfg.score_threshold, cfg.acquisition_input_size,
+                                  cfg.tracking_input_size, threads)
+    raise ValueError(f"unknown pad type {pad.type!r}")
 
 
 def make_obstacle_detector(loaded: LoadedMission):
@@ -72,7 +79,7 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
     monitor = None
     if safety is None and m.safety.enabled:
         detector = obstacle_detector if obstacle_detector is not None else make_obstacle_detector(loaded)
-        monitor = PadSafetyMonitor(m.safety, pad_geometry(loaded).size_m, lambda: pad_pose(pipeline), detector is not None)
+        monitor = PadSafetyMonitor(m.safety, pad_geometry(loaded).size_m, lambda: pad_pose(pipeline, math.radians(m.pad.heading_deg)), detector is not None)
         safety = monitor
     pipeline = PerceptionPipeline(frames, make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
                                   m.estimation, camera, link.rangefinder, recorder,
@@ -101,9 +108,11 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
         await pipeline.stop()
 
 
-def pad_pose(pipeline: PerceptionPipeline):
+def pad_pose(pipeline: PerceptionPipeline, configured_heading_rad: float = 0.0):
     est = pipeline.estimate
-    return None if est is None else (est.position_ned[:2], est.heading)
+    if est is None:
+        return None
+    return est.position_ned[:2], est.heading if est.heading_known else configured_heading_rad
 
 
 def ground_down(pipeline: PerceptionPipeline):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .config import ArucoMarker, ArucoPadConfig
+from .config import ArucoMarker, ArucoPadConfig, PadConfig
 
 # Default layout, as fractions of the pad side: seed 001's four corner markers, and a small
 # centre marker so that one marker stays fully in view for the last metre of descent.
@@ -81,3 +81,106 @@ class ArucoPadGeometry:
             row0 = int(round((self.size_m / 2 - m.x_m - m.size_m / 2) * px_per_m))
             img[row0 : row0 + n, col0 : col0 + n] = marker
         return img
+
+
+# --------------------------------------------------------------------------- pattern pad (seed 000)
+#
+# Seed 000's pad: a large square-and-circle pattern with six small patterns of the same
+# structure inside. Each pattern is a black square frame with a black ring inscribed; the small
+# ones carry a centre dot. Detector boxes are the boxes of the rings (circles: the same box at
+# any yaw). Three small patterns form an isosceles triangle: the apex is the landing point (the
+# pad centre), the apex-to-base-midpoint direction is the pad heading (+x).
+#
+# The small-pattern centres, as fractions of the pad side, pad frame (x to the heading, y to
+# the right). Found by an optimiser (differential evolution) that maximised how far every other
+# triple, and every other vertex taken as the apex, stays from the triangle's shape and scale
+# over camera tilts up to 30 degrees (views from 0.8 m to 20 m with the triangle in a 1280x720
+# frame). The triangle is wide (apex angle 89 deg, base / leg 1.40) so that no other vertex
+# passes for the apex. tests/test_pattern_layout.py checks it with the run-time matcher.
+PATTERN_MARKER_CENTRES = ((0.0, 0.0), (0.212, -0.208), (0.212, 0.208), (0.022, -0.231), (0.019, 0.287), (-0.233, -0.093))
+PATTERN_TRIANGLE = (0, 1, 2)  # apex, base left, base right
+# Outer pattern, fractions of the pad side: square frame at the sheet's edge, ring inside it.
+OUTER_FRAME_WIDTH = 0.05
+OUTER_RING_RADIUS = 0.44
+OUTER_RING_WIDTH = 0.04
+# Small pattern, fractions of its square's half-side (the half-side is a fraction of the pad side).
+SMALL_HALF_SIDE = 0.06
+SMALL_FRAME_WIDTH = 0.16
+SMALL_RING_RADIUS = 0.78
+SMALL_RING_WIDTH = 0.16
+SMALL_DOT_RADIUS = 0.30
+
+
+@dataclass(frozen=True)
+class PatternPadGeometry:
+    size_m: float = 1.0
+
+    @classmethod
+    def from_config(cls, cfg) -> "PatternPadGeometry":
+        return cls(cfg.size_m)
+
+    @property
+    def marker_centres_m(self) -> np.ndarray:
+        """(6, 2) pad-frame x, y of the small patterns, metres."""
+        return np.array(PATTERN_MARKER_CENTRES, dtype=np.float64) * self.size_m
+
+    @property
+    def marker_ring_radius_m(self) -> float:
+        return SMALL_RING_RADIUS * SMALL_HALF_SIDE * self.size_m
+
+    @property
+    def pad_ring_radius_m(self) -> float:
+        return OUTER_RING_RADIUS * self.size_m
+
+    @property
+    def triangle(self) -> tuple[int, int, int]:
+        return PATTERN_TRIANGLE
+
+    def triangle_shape(self) -> tuple[float, float]:
+        """(base / leg, leg / small-ring diameter) of the isosceles triangle."""
+        c = self.marker_centres_m
+        a, b1, b2 = (c[i] for i in PATTERN_TRIANGLE)
+        leg = (np.linalg.norm(b1 - a) + np.linalg.norm(b2 - a)) / 2
+        return float(np.linalg.norm(b1 - b2) / leg), float(leg / (2 * self.marker_ring_radius_m))
+
+    def draw(self, px_per_m: float) -> np.ndarray:
+        """Grey image of the pad, top edge = +x (heading), at px_per_m (anti-aliased)."""
+        side = int(round(self.size_m * px_per_m))
+        img = np.full((side, side), 255, np.uint8)
+        k = px_per_m
+        shift = 4
+        f = float(1 << shift)
+
+        def px(x_m, y_m):  # pad (x, y) -> fixed-point pixel (col, row)
+            return (int(round((y_m + self.size_m / 2) * k * f)), int(round((self.size_m / 2 - x_m) * k * f)))
+
+        def square_frame(cx, cy, half, width):
+            outer = [px(cx + half, cy - half), px(cx + half, cy + half), px(cx - half, cy + half), px(cx - half, cy - half)]
+            h2 = half - width
+            inner = [px(cx + h2, cy - h2), px(cx + h2, cy + h2), px(cx - h2, cy + h2), px(cx - h2, cy - h2)]
+            cv2.fillPoly(img, [np.array(outer, np.int32)], 0, cv2.LINE_AA, shift)
+            cv2.fillPoly(img, [np.array(inner, np.int32)], 255, cv2.LINE_AA, shift)
+
+        def disc(cx, cy, r, value):
+            cv2.circle(img, px(cx, cy), int(round(r * k * f)), value, -1, cv2.LINE_AA, shift)
+
+        L = self.size_m
+        square_frame(0.0, 0.0, L / 2, OUTER_FRAME_WIDTH * L)
+        disc(0.0, 0.0, OUTER_RING_RADIUS * L, 0)
+        disc(0.0, 0.0, (OUTER_RING_RADIUS - OUTER_RING_WIDTH) * L, 255)
+        a = SMALL_HALF_SIDE * L
+        for cx, cy in self.marker_centres_m:
+            square_frame(cx, cy, a, SMALL_FRAME_WIDTH * a)
+            disc(cx, cy, SMALL_RING_RADIUS * a, 0)
+            disc(cx, cy, (SMALL_RING_RADIUS - SMALL_RING_WIDTH) * a, 255)
+            disc(cx, cy, SMALL_DOT_RADIUS * a, 0)
+        return img
+
+
+def pad_geometry_of(pad: PadConfig):
+    """The geometry of a configured pad (one place to add pad types)."""
+    if pad.type == "aruco":
+        return ArucoPadGeometry.from_config(pad.aruco)
+    if pad.type == "pattern":
+        return PatternPadGeometry.from_config(pad.pattern)
+    raise ValueError(f"unknown pad type {pad.type!r}")

@@ -22,8 +22,8 @@ import multiprocessing as mp
 from multiprocessing import shared_memory
 
 from companion.camera import CameraModel
-from companion.config import ArucoPadConfig, CameraConfig, CameraMount
-from companion.pads import ArucoPadGeometry
+from companion.config import CameraConfig, CameraMount, PadConfig
+from companion.pads import pad_geometry_of
 from companion.sensors.frames import FrameSource
 
 from .harness import SimulatedVehicle, read_truth
@@ -45,7 +45,7 @@ class CameraSimulator:
     """Renders frames at the camera's rate and releases each once its latency has passed."""
 
     def __init__(self, truth, pad_ned, pad_heading, camera: CameraModel, mount: CameraMount,
-                 pad: ArucoPadGeometry, cfg: SimCameraConfig, seed: int = 0, scenario: Scenario | None = None):
+                 pad, cfg: SimCameraConfig, seed: int = 0, scenario: Scenario | None = None):
         self.truth = truth
         self.cfg = cfg
         self.mount = mount
@@ -150,7 +150,7 @@ def _camera_main(truth_array, pad_ned, pad_heading, camera_json, mount_json, pad
     scenario = Scenario.model_validate_json(scenario_json)
     sim = CameraSimulator(lambda: read_truth(truth_array), pad_ned, pad_heading, camera,
                           CameraMount.model_validate_json(mount_json),
-                          ArucoPadGeometry.from_config(ArucoPadConfig.model_validate_json(pad_json)),
+                          pad_geometry_of(PadConfig.model_validate_json(pad_json)),
                           scenario.camera, scenario.seed, scenario)
     shm = shared_memory.SharedMemory(name=shm_name)
     shape = (SLOTS, camera.height, camera.width, 3)
@@ -179,7 +179,7 @@ class SimulatedCamera:
     """The camera process and, for the companion, its frame source."""
 
     def __init__(self, vehicle: SimulatedVehicle, camera: CameraConfig, mount: CameraMount,
-                 pad: ArucoPadConfig, scenario: Scenario):
+                 pad: PadConfig, scenario: Scenario):
         ctx = mp.get_context("spawn")
         self.detection_labels = GroundTruthDetections(scenario.obstacles, scenario.detector, 1, 1, 0).labels
         self._detections = ctx.Array("d", SLOTS * DETECTIONS_PER_SLOT, lock=False)

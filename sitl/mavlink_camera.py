@@ -27,7 +27,7 @@ from pymavlink import mavutil  # noqa: E402
 from companion.camera import CameraModel  # noqa: E402
 from companion.config import LoadedMission  # noqa: E402
 from companion.geometry import geodetic_to_ned  # noqa: E402
-from companion.pads import ArucoPadGeometry  # noqa: E402
+from companion.pads import pad_geometry_of  # noqa: E402
 from companion.sensors.frames import FrameSource, FrameSourceError  # noqa: E402
 
 from .obstacles import ObstacleWorld  # noqa: E402
@@ -52,7 +52,7 @@ class MavlinkRenderSource(FrameSource):
         self.loaded = loaded
         self.scenario = scenario
         self.camera = CameraModel.from_config(loaded.camera)
-        self.pad = ArucoPadGeometry.from_config(loaded.mission.pad.aruco)
+        self.pad = pad_geometry_of(loaded.mission.pad)
         self.mount = loaded.vehicle.camera_mount
         self.rng = np.random.default_rng(seed)
         self.conn = None

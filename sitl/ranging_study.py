@@ -16,7 +16,7 @@ from companion.config import LoadedMission
 from companion.daemon import make_pad_detector
 from companion.estimation.ranging import camera_height_similar_triangles
 from companion.geometry import camera_rotation_in_body, rot_ned_from_body
-from companion.pads import ArucoPadGeometry
+from companion.pads import pad_geometry_of
 
 from .render import SceneRenderer, camera_pose
 
@@ -39,7 +39,7 @@ class RangingRow:
 def ranging_table(loaded: LoadedMission, heights=DEFAULT_HEIGHTS_M, seed: int = 0) -> list[RangingRow]:
     rng = np.random.default_rng(seed)
     cam = CameraModel.from_config(loaded.camera)
-    pad = ArucoPadGeometry.from_config(loaded.mission.pad.aruco)
+    pad = pad_geometry_of(loaded.mission.pad)
     renderer = SceneRenderer(cam, pad, (0.0, 0.0), math.radians(loaded.mission.pad.heading_deg), seed=seed)
     detector = make_pad_detector(loaded)
     mount = loaded.vehicle.camera_mount

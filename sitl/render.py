@@ -16,7 +16,6 @@ import numpy as np
 
 from companion.camera import CameraModel
 from companion.geometry import camera_rotation_in_body, rot_ned_from_body
-from companion.pads import ArucoPadGeometry
 
 from .obstacles import obstacle_texture
 
@@ -80,7 +79,7 @@ def render_planar_target(camera: CameraModel, lens: LensDistortion, texture: np.
 
 
 class SceneRenderer:
-    def __init__(self, camera: CameraModel, pad: ArucoPadGeometry, pad_ned, pad_heading_rad: float, seed: int = 0,
+    def __init__(self, camera: CameraModel, pad, pad_ned, pad_heading_rad: float, seed: int = 0,
                  obstacles=()):
         """obstacles: the scenario's SimObstacle list (drawn where render() is told they are)."""
         self.camera = camera

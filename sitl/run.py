@@ -75,7 +75,7 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
     link = MavsdkLink(vehicle.url, loaded.mission.link)
     try:
         camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
-                                 loaded.mission.pad.aruco, scenario).start()
+                                 loaded.mission.pad, scenario).start()
         pin(camera.pid, sim_cores)
         if video_path is not None:
             video = camera.frames.tap = VideoRecorder(video_path, scenario.camera.fps)

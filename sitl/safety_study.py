@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import LoadedMission, load_mission
+from companion.pads import pad_geometry_of
 
 from .run import SimOutcome, simulate
 from .scenario import SCENARIO_DIR, Scenario
@@ -49,7 +50,7 @@ class SafetyMetrics:
 
 def safety_metrics(out: SimOutcome, loaded: LoadedMission) -> SafetyMetrics:
     rec = out.record
-    pad_size = loaded.mission.pad.aruco.size_m
+    pad_size = pad_geometry_of(loaded.mission.pad).size_m
     margin = loaded.mission.safety.margin_m
     entries = [t for t in rec.obstacle_entries(pad_size, margin) if t is not None]
     entry = min(entries) if entries else None

@@ -41,7 +41,7 @@ VELOCITY_SIGNIFICANCE_SIGMAS = 3.0
 class PadMeasurement:
     t: float
     pad_ned: np.ndarray
-    pad_heading: float
+    pad_heading: float | None  # None: not seen in this measurement
     height_above_pad_m: float
     sigma_m: float
 
@@ -50,11 +50,12 @@ class PadMeasurement:
 class TargetEstimate:
     position_ned: np.ndarray  # predicted to `t`
     velocity_ne: np.ndarray
-    heading: float
+    heading: float  # 0 until heading_known
     covariance: np.ndarray  # 5x5: n, e, d (m^2), vn, ve ((m/s)^2)
     t: float
     last_measurement_t: float
     measurements: int
+    heading_known: bool = True
 
     @property
     def horizontal_sigma_m(self) -> float:
@@ -73,7 +74,7 @@ def measurement_from_observation(obs: PadObservation, pose: Pose, mount: CameraM
     r_bc = camera_rotation_in_body(mount.yaw_deg)
     rel_body = r_bc @ obs.translation_cam_m + np.asarray(mount.offset_frd_m)
     rel_ned = r_nb @ rel_body
-    heading = yaw_of(r_nb @ r_bc @ obs.rotation_cam_from_pad)
+    heading = yaw_of(r_nb @ r_bc @ obs.rotation_cam_from_pad) if obs.heading_known else None
     sigma = (MEAS_SIGMA_BASE_M + MEAS_SIGMA_PER_M * obs.range_m) / max(obs.quality, 0.2)
     return PadMeasurement(obs.timestamp, pose.position_ned + rel_ned, heading, float(rel_ned[2]), sigma)
 
@@ -89,7 +90,7 @@ class TargetEstimator:
         self.accel_sigma = acceleration_sigma_m_s2
         self._kf: KalmanFilter | None = None
         self._t = 0.0
-        self._heading = 0.0
+        self._heading: float | None = None
         self._count = 0
         self._outliers = 0
         self._last_meas_t = -math.inf
@@ -111,7 +112,8 @@ class TargetEstimator:
         kf.P = np.diag([*(np.full(3, max(m.sigma_m, 0.05) ** 2 * 4.0)), *(np.full(2, INITIAL_VELOCITY_SIGMA_M_S**2))])
         self._kf = kf
         self._t = m.t
-        self._heading = m.pad_heading
+        if m.pad_heading is not None:  # a restart keeps a heading already seen
+            self._heading = m.pad_heading
         self._count = 1
         self._outliers = 0
         self._last_meas_t = m.t
@@ -139,7 +141,12 @@ class TargetEstimator:
             return False
         self._outliers = 0
         kf.update(z)
-        self._heading = math.remainder(self._heading + HEADING_SMOOTHING * math.remainder(m.pad_heading - self._heading, 2 * math.pi), 2 * math.pi)
+        if m.pad_heading is not None:
+            if self._heading is None:
+                self._heading = m.pad_heading
+            else:
+                step = HEADING_SMOOTHING * math.remainder(m.pad_heading - self._heading, 2 * math.pi)
+                self._heading = math.remainder(self._heading + step, 2 * math.pi)
         self._count += 1
         self._last_meas_t = max(self._last_meas_t, m.t)
         return True
@@ -158,4 +165,6 @@ class TargetEstimator:
             f = _transition(dt)
             x = f @ x
             p = f @ p @ f.T + self._process_noise(dt)
-        return TargetEstimate(x[:3].copy(), x[3:5].copy(), self._heading, p.copy(), t, self._last_meas_t, self._count)
+        heading = self._heading if self._heading is not None else 0.0
+        return TargetEstimate(x[:3].copy(), x[3:5].copy(), heading, p.copy(), t, self._last_meas_t, self._count,
+                              self._heading is not None)

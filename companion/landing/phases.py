@@ -197,7 +197,7 @@ class LandingStateMachine:
 
     def pad_heading_deg(self) -> float:
         est = self.pipeline.estimate
-        return math.degrees(est.heading) if est is not None else self.m.pad.heading_deg
+        return math.degrees(est.heading) if est is not None and est.heading_known else self.m.pad.heading_deg
 
     async def send(self, vel: np.ndarray, yaw_deg: float) -> None:
         v = self.vehicle
@@ -415,7 +415,16 @@ class LandingStateMachine:
             return
         pos = self.position()
         error = est.position_ned[:2] - pos[:2]
-        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, self.height_above_pad())
+        height = self.height_above_pad()
+        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
+        if not est.heading_known:
+            # The pad's heading shows only from closer (the pattern pad's triangle): descend, centred.
+            floor = self.m.alignment.heading_search_min_height_m
+            centred = self.centering.inside_cone(error, height)
+            vz = self.centering.descent_speed(height) if centred and height > floor else 0.0
+            self.ctx.hold_position = pos.copy()  # hold the height reached once the heading is seen
+            await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
+            return
         vz = goto_velocity(pos, self.ctx.hold_position, 1.0, self.vehicle.max_climb_speed_m_s)[2]
         heading = math.degrees(est.heading)
         yaw_err = abs(math.degrees(wrap_pi(math.radians(heading) - self.link.telemetry.yaw)))
@@ -459,7 +468,7 @@ class LandingStateMachine:
                 return
         # No recent evidence that the pad is clear pauses the descent (the hold follows if it lasts).
         vz = self.centering.descent_speed(height) if (centred and certain and recent and verdict.clear) else 0.0
-        await self.send(np.array([vel_h[0], vel_h[1], vz]), math.degrees(est.heading))
+        await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
 
     async def run_state_safety_hold(self) -> None:
         s = self.m.safety

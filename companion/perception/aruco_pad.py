@@ -13,12 +13,8 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..pads import ArucoPadGeometry
-from .pad import PadObservation
+from .pad import PadObservation, solve_planar_pose
 
-# A second PnP solution this much worse in reprojection error is simply wrong.
-AMBIGUITY_RATIO = 1.5
-# Keep a pose only if it reprojects within this many pixels (after the fit).
-MAX_REPROJECTION_ERROR_PX = 3.0
 EXPECTED_MARGIN_PX = 4.0
 
 
@@ -54,7 +50,7 @@ class ArucoPadDetector:
         ids = sorted(markers)
         obj = np.concatenate([self.pad.corner_points(i) for i in ids])
         img = np.concatenate([markers[i] for i in ids])
-        pose = self._solve(obj, img, gravity_cam)
+        pose = solve_planar_pose(obj, img, self.camera, gravity_cam)
         if pose is None:
             return None
         rvec, tvec, err = pose
@@ -73,28 +69,6 @@ class ArucoPadDetector:
             image_points=img,
             object_points=obj,
         )
-
-    def _solve(self, obj: np.ndarray, img: np.ndarray, gravity_cam):
-        k, d = self.camera.matrix, self.camera.distortion
-        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, k, d, flags=cv2.SOLVEPNP_IPPE)
-        if n == 0:
-            return None
-        errs = np.asarray(errs).ravel()
-        candidates = [(rvecs[i], tvecs[i], float(errs[i])) for i in range(n) if float(np.ravel(tvecs[i])[2]) > 0]
-        if not candidates:
-            return None
-        candidates.sort(key=lambda c: c[2])
-        best = candidates[0]
-        if len(candidates) > 1 and gravity_cam is not None and candidates[1][2] < AMBIGUITY_RATIO * max(best[2], 0.05):
-            # Ambiguous: prefer the pad whose down axis agrees with gravity.
-            def flatness(c):
-                r, _ = cv2.Rodrigues(c[0])
-                return float(r[:, 2] @ gravity_cam)
-
-            best = max(candidates[:2], key=flatness)
-        if best[2] > MAX_REPROJECTION_ERROR_PX:
-            return None
-        return best
 
     def _expected(self, rvec, tvec) -> tuple[int, ...]:
         """Markers whose whole outline would project inside the image, given this pose."""

@@ -5,7 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Protocol
 
+import cv2
 import numpy as np
+
+# A second PnP solution this much worse in reprojection error is simply wrong.
+AMBIGUITY_RATIO = 1.5
+# Keep a pose only if it reprojects within this many pixels (after the fit).
+MAX_REPROJECTION_ERROR_PX = 3.0
 
 
 @dataclass(frozen=True)
@@ -20,6 +26,7 @@ class PadObservation:
     quality: float  # 0..1, how much to trust this pose
     image_points: np.ndarray  # (N, 2) pixels of the seen features (as detected, distorted)
     object_points: np.ndarray  # (N, 3) the same features in the pad frame, metres
+    heading_known: bool = True  # False: the pad's yaw is not seen (the pattern pad from high up)
 
     @property
     def range_m(self) -> float:
@@ -32,3 +39,60 @@ class PadDetector(Protocol):
     def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None) -> PadObservation | None:
         """gravity_cam: the down direction in the camera frame, if known, to resolve pose ambiguity."""
         ...
+
+
+def solve_planar_pose(obj: np.ndarray, img: np.ndarray, camera, gravity_cam: np.ndarray | None,
+                      max_error_px: float = MAX_REPROJECTION_ERROR_PX):
+    """Pose of a flat target from pad-frame points (z = 0) and their distorted pixels:
+    (rvec, tvec, reprojection error px), or None. IPPE from 4 points, SQPnP from 3. Planar PnP
+    has two mirror solutions when the target is small or seen square on; gravity (the vehicle's
+    attitude) picks the one whose pad lies flat below the camera."""
+    k, d = camera.matrix, camera.distortion
+    flags = cv2.SOLVEPNP_IPPE if len(obj) >= 4 else cv2.SOLVEPNP_SQPNP
+    try:
+        n, rvecs, tvecs, errs = cv2.solvePnPGeneric(np.asarray(obj, np.float64), np.asarray(img, np.float64), k, d, flags=flags)
+    except cv2.error:
+        return None
+    if n == 0:
+        return None
+    errs = np.asarray(errs).ravel()
+    candidates = [(rvecs[i], tvecs[i], float(errs[i])) for i in range(n) if float(np.ravel(tvecs[i])[2]) > 0]
+    if len(obj) < 4 and gravity_cam is not None:
+        # Three points: add the mirror of the solution about the line of sight (SQPnP returns one).
+        candidates += [m for m in (_mirror(c, obj, img, camera) for c in candidates) if m is not None]
+    if not candidates:
+        return None
+    candidates.sort(key=lambda c: c[2])
+    best = candidates[0]
+    if len(candidates) > 1 and gravity_cam is not None and candidates[1][2] < AMBIGUITY_RATIO * max(best[2], 0.05):
+        def flatness(c):
+            r, _ = cv2.Rodrigues(c[0])
+            return float(r[:, 2] @ gravity_cam)
+        best = max(candidates[:2], key=flatness)
+    if best[2] > max_error_px:
+        return None
+    return best
+
+
+def _mirror(candidate, obj, img, camera):
+    """The other planar solution: refine from the pose tilted the other way about the line of sight."""
+    rvec, tvec, _ = candidate
+    r, _ = cv2.Rodrigues(rvec)
+    axis = np.ravel(tvec) / np.linalg.norm(tvec)
+    n = r[:, 2]
+    # Reflect the pad's normal about the line of sight and rotate the pad to it.
+    n2 = 2 * (n @ axis) * axis - n
+    rot_axis = np.cross(n, n2)
+    s = np.linalg.norm(rot_axis)
+    if s < 1e-6:
+        return None
+    turn, _ = cv2.Rodrigues(rot_axis / s * np.arctan2(s, float(n @ n2)))
+    r2 = turn @ r
+    rv2, _ = cv2.Rodrigues(r2)
+    ok, rv2, tv2 = cv2.solvePnP(np.asarray(obj, np.float64), np.asarray(img, np.float64), camera.matrix, camera.distortion,
+                                rv2, np.asarray(tvec, np.float64).copy(), useExtrinsicGuess=True, flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok or float(np.ravel(tv2)[2]) <= 0:
+        return None
+    proj = camera.project(obj, rv2, tv2)
+    err = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=1))))
+    return rv2, tv2, err

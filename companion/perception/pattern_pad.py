@@ -1,0 +1,178 @@
+"""Pattern-pad detector: the learned A-YOLOX model, seed 000's positioning, then a metric pose.
+
+Pixels first (issue "mind the pixels"): a 1 m pad 30 m below a 1280x720, 70 degree camera is
+about 30 px wide, 7 px after shrinking the frame into a 320 px network input. So the frame is
+searched whole at the larger acquisition input (640: 15 px), and, once the pad is found, only a
+window around where it was is looked at, at full resolution (the tracking input, 320 px; the
+window grows with the pad and is shrunk into the input once the pad is bigger than it).
+
+The boxes then go through the positioning rules of seed 000 §3.3 (pattern_positioning). Beyond
+the paper, the triangle names the small patterns, and a planar PnP over their centres gives the
+pad's pose (offsets, height and yaw in metres and radians, not pixels). From high up, with the
+outer pattern only, the pose is the ray through the box centre at the range its ring's size
+gives, the pad lying level (gravity), and its heading unknown.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from ..camera import CameraModel
+from ..pads import PatternPadGeometry
+from .onnx_models import OnnxDetector
+from .pad import PadObservation, solve_planar_pose
+from .pattern_positioning import LEVELLED_TOLERANCE, TRIANGLE_TOLERANCE, Box, best_pad_box, choose_algorithm, find_triangle, level_boxes
+
+LABELS = ["pad", "marker"]
+REPO_MODELS = Path(__file__).resolve().parents[2] / "models" / "pad"
+DEFAULT_PATTERN_MODEL = REPO_MODELS / "pattern-ayolox.onnx"
+# The tracking window: this many times the pad's box, at least the tracking input's size.
+WINDOW_BOX_FACTOR = 2.5
+# Frames in a row without the pad before the window is dropped for a whole-frame search.
+WINDOW_MISSES_BEFORE_SEARCH = 3
+# A small pattern belongs to a pad-frame position if it lies within this many ring diameters.
+MATCH_DIAMETERS = 0.6
+HIGH_ALTITUDE_QUALITY = 0.35
+OUTER_FEATURE = 6  # features_seen id of the outer pattern (the small ones are 0..5)
+
+
+class PatternPoseSolver:
+    """Seed 000's positioning on the boxes of one frame, then the pad's pose (no network here)."""
+
+    def __init__(self, pad: PatternPadGeometry, camera: CameraModel):
+        self.pad = pad
+        self.camera = camera
+        self.last_algorithm = ""
+        self._shape = pad.triangle_shape()
+        self._marker_obj = np.column_stack([pad.marker_centres_m, np.zeros(6)])
+
+    def observe(self, boxes: list[tuple[str, Box]], timestamp: float, gravity_cam=None) -> PadObservation | None:
+        pads = [b for lab, b in boxes if lab == "pad"]
+        markers = [b for lab, b in boxes if lab == "marker"]
+        self.last_algorithm = choose_algorithm(len(boxes))
+        obs = None
+        if self.last_algorithm == "low":
+            obs = self._low_altitude(markers, pads, timestamp, gravity_cam)
+        if obs is None:
+            obs = self._high_altitude(pads, timestamp, gravity_cam)
+        return obs
+
+    def _low_altitude(self, markers: list[Box], pads: list[Box], t: float, gravity_cam) -> PadObservation | None:
+        if gravity_cam is not None:  # in flight: match on the boxes as a level camera sees them
+            ideal = self.camera.undistort_points(np.array([m.centre for m in markers]).reshape(-1, 2))
+            tri = find_triangle(markers, self._shape, LEVELLED_TOLERANCE, level_boxes(markers, ideal, self.camera.matrix, gravity_cam))
+        else:
+            tri = find_triangle(markers, self._shape, TRIANGLE_TOLERANCE)
+        if tri is None:
+            return None
+        named = {0: tri.apex, 1: tri.base_left, 2: tri.base_right}
+        pose = self._solve(named, markers, gravity_cam)
+        if pose is None:
+            return None
+        # The triangle's pose says where the other small patterns are: name those seen too.
+        rvec, tvec, _ = pose
+        proj = self.camera.project(self._marker_obj, rvec, tvec)
+        used = set(named.values())
+        for pid in range(3, 6):
+            best, best_d = None, np.inf
+            for i, m in enumerate(markers):
+                d = float(np.linalg.norm(m.centre - proj[pid]))
+                if i not in used and d < MATCH_DIAMETERS * m.diameter and d < best_d:
+                    best, best_d = i, d
+            if best is not None:
+                named[pid] = best
+                used.add(best)
+        if len(named) > 3:
+            pose = self._solve(named, markers, gravity_cam) or pose
+        rvec, tvec, err = pose
+        rot, _ = cv2.Rodrigues(rvec)
+        ids = sorted(named)
+        img = np.array([markers[named[i]].centre for i in ids])
+        seen_boxes = [markers[named[i]] for i in ids] + ([best_pad_box(pads)] if pads else [])
+        box = (min(b.x1 for b in seen_boxes), min(b.y1 for b in seen_boxes), max(b.x2 for b in seen_boxes), max(b.y2 for b in seen_boxes))
+        quality = min(1.0, len(ids) / 6.0) * float(np.exp(-err / 2.0))
+        return PadObservation(t, rot, tvec.reshape(3), box, tuple(ids) + ((OUTER_FEATURE,) if pads else ()),
+                              self._expected(rvec, tvec), err, quality, img, self._marker_obj[ids], heading_known=True)
+
+    def _solve(self, named: dict[int, int], markers: list[Box], gravity_cam):
+        ids = sorted(named)
+        obj = self._marker_obj[ids]
+        img = np.array([markers[named[i]].centre for i in ids])
+        return solve_planar_pose(obj, img, self.camera, gravity_cam, max_error_px=max(3.0, 0.15 * markers[named[0]].diameter))
+
+    def _high_altitude(self, pads: list[Box], t: float, gravity_cam) -> PadObservation | None:
+        box = best_pad_box(pads)
+        if box is None:
+            return None
+        ray = self.camera.undistort_points(box.centre[None])[0]
+        ray = np.linalg.inv(self.camera.matrix) @ np.array([ray[0], ray[1], 1.0])
+        ray /= np.linalg.norm(ray)
+        # Similar triangles on the ring: its diameter seen at range r is f * D / r pixels.
+        rng = self.camera.fx * 2 * self.pad.pad_ring_radius_m / max(box.diameter, 1.0)
+        down = np.asarray(gravity_cam, float) if gravity_cam is not None else np.array([0.0, 0.0, 1.0])
+        down /= np.linalg.norm(down)
+        # Level pad, heading unknown: x along the camera's up direction projected onto the pad plane.
+        x = np.array([0.0, -1.0, 0.0]) - down * (-down[1])
+        x /= np.linalg.norm(x)
+        rot = np.column_stack([x, np.cross(down, x), down])
+        pts = np.array([box.centre])
+        return PadObservation(t, rot, ray * rng, (box.x1, box.y1, box.x2, box.y2), (OUTER_FEATURE,), (), 0.0,
+                              HIGH_ALTITUDE_QUALITY * box.score, pts, np.zeros((1, 3)), heading_known=False)
+
+    def _expected(self, rvec, tvec) -> tuple[int, ...]:
+        proj = self.camera.project(self._marker_obj, rvec, tvec)
+        r = self.pad.marker_ring_radius_m * self.camera.fx / max(float(np.ravel(tvec)[2]), 0.05)
+        w, h = self.camera.width, self.camera.height
+        inside = (proj[:, 0] > r) & (proj[:, 0] < w - r) & (proj[:, 1] > r) & (proj[:, 1] < h - r)
+        return tuple(int(i) for i in np.nonzero(inside)[0])
+
+
+class PatternPadDetector:
+    def __init__(self, pad: PatternPadGeometry, camera: CameraModel, model: Path = DEFAULT_PATTERN_MODEL,
+                 score_threshold: float = 0.3, acquisition_input_size: int = 640, tracking_input_size: int = 320,
+                 threads: int = 2):
+        self.pad = pad
+        self.camera = camera
+        self.search = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, input_size=acquisition_input_size)
+        self.track = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, input_size=tracking_input_size)
+        self.solver = PatternPoseSolver(pad, camera)
+        self.window: tuple[float, float, float] | None = None  # centre x, y and side of the next window
+        self._misses = 0
+        self.last_boxes: list[tuple[str, Box]] = []
+
+    # ------------------------------------------------------------------ boxes
+
+    def detect_boxes(self, image: np.ndarray) -> list[tuple[str, Box]]:
+        """(label, box) in full-image pixels, from the window if there is one, else the whole frame."""
+        h, w = image.shape[:2]
+        if self.window is None:
+            dets = self.search.detect(image)
+            x0 = y0 = 0
+        else:
+            cx, cy, side = self.window
+            side = int(min(side, w, h))
+            x0 = int(np.clip(cx - side / 2, 0, w - side))
+            y0 = int(np.clip(cy - side / 2, 0, h - side))
+            dets = self.track.detect(np.ascontiguousarray(image[y0:y0 + side, x0:x0 + side]))
+        return [(d.label, Box(d.box[0] + x0, d.box[1] + y0, d.box[2] + x0, d.box[3] + y0, d.score)) for d in dets]
+
+    def _update_window(self, box: tuple[float, float, float, float] | None) -> None:
+        if box is None:
+            self._misses += 1
+            if self._misses >= WINDOW_MISSES_BEFORE_SEARCH:
+                self.window = None
+            return
+        self._misses = 0
+        x1, y1, x2, y2 = box
+        side = max(self.track.input_size, WINDOW_BOX_FACTOR * max(x2 - x1, y2 - y1))
+        self.window = ((x1 + x2) / 2, (y1 + y2) / 2, side)
+
+    def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None) -> PadObservation | None:
+        boxes = self.detect_boxes(image)
+        self.last_boxes = boxes
+        obs = self.solver.observe(boxes, timestamp, gravity_cam)
+        self._update_window(obs.box_px if obs is not None else None)
+        return obs

@@ -1,0 +1,183 @@
+"""Seed 000's high- and low-altitude positioning (§3.3) on the pattern pad's detector boxes.
+
+- Switching rule: N boxes in the frame (outer and small patterns together); N < 4 or N > 7 ->
+  the high-altitude algorithm, 4 <= N <= 7 -> the low-altitude algorithm.
+- High altitude (Algorithm 1): one outer box is the target; several are scored
+  S = 0.5 * A + P, with A the box area divided by the largest outer box's area in the frame (so
+  that A, like the confidence P, lies in 0..1), and the best wins. Offsets dx, dy from the image
+  centre.
+- Low altitude: the isosceles triangle of small patterns. For every triple of small-pattern
+  boxes, and each choice of apex, three numbers: how unequal the legs are, base / leg against
+  the pad's, and leg / ring diameter against the pad's (the scale cue that keeps the other
+  triples apart). The triple within TRIANGLE_TOLERANCE is the triangle; the apex is the landing
+  point; theta is the angle between apex->base midpoint and the image's vertical axis (Eq. 5,
+  signed here, positive clockwise in the image, so that a controller can turn the right way).
+
+Tilt distorts the triangle. With the vehicle's attitude known (always, in flight) the box
+centres are first turned into the view of a level camera (`level_boxes`): a level pad seen
+straight down is only rotated and scaled, so the tolerance can be tight (LEVELLED_TOLERANCE).
+Without an attitude, the raw image is matched with TRIANGLE_TOLERANCE (good to 20 deg of tilt).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+LOW_ALTITUDE_MIN_BOXES = 4
+LOW_ALTITUDE_MAX_BOXES = 7
+HIGH_ALTITUDE_AREA_WEIGHT = 0.5
+# Accepted deviation of a triple from the pad's triangle: leg asymmetry |l1 - l2| / mean leg,
+# relative error of base / leg, relative error of leg / ring diameter.
+# On boxes levelled with the attitude (in flight): a level pad seen straight down is only turned
+# and scaled, so the shape can be held tight; the scale cue is loose (a levelled box's size is an
+# approximation). tests/test_pattern_layout.py: found from every view up to 30 deg of tilt and
+# 0.8 m, and no other triple, nor another vertex as apex, within it.
+LEVELLED_TOLERANCE = (0.08, 0.06, 0.35)
+# On raw boxes (no attitude known): tilt itself distorts the triangle. This tolerance holds the
+# same guarantee up to 20 deg of tilt from 1.5 m; at 30 deg close up some other triple comes
+# nearer than the distorted triangle itself, so no tolerance could.
+TRIANGLE_TOLERANCE = (0.18, 0.057, 0.068)
+
+
+@dataclass(frozen=True)
+class Box:
+    x1: float
+    y1: float
+    x2: float
+    y2: float
+    score: float
+
+    @property
+    def centre(self) -> np.ndarray:
+        return np.array([(self.x1 + self.x2) / 2, (self.y1 + self.y2) / 2])
+
+    @property
+    def area(self) -> float:
+        return max(self.x2 - self.x1, 0.0) * max(self.y2 - self.y1, 0.0)
+
+    @property
+    def diameter(self) -> float:
+        """A ring's diameter: its box's longer side (a tilted circle shortens one side only)."""
+        return max(self.x2 - self.x1, self.y2 - self.y1)
+
+
+def choose_algorithm(n_boxes: int) -> str:
+    """'low' for 4..7 boxes in the frame, 'high' otherwise (seed 000 Fig. 1)."""
+    return "low" if LOW_ALTITUDE_MIN_BOXES <= n_boxes <= LOW_ALTITUDE_MAX_BOXES else "high"
+
+
+def best_pad_box(pads: list[Box]) -> Box | None:
+    """Algorithm 1: the only outer box, or the one with the highest S = 0.5 * A + P."""
+    if not pads:
+        return None
+    if len(pads) == 1:
+        return pads[0]
+    largest = max(p.area for p in pads) or 1.0
+    return max(pads, key=lambda p: HIGH_ALTITUDE_AREA_WEIGHT * p.area / largest + p.score)
+
+
+def image_offset(box: Box, width: int, height: int) -> tuple[float, float]:
+    """dx = x_c - width / 2, dy = y_c - height / 2 (pixels)."""
+    c = box.centre
+    return float(c[0] - width / 2), float(c[1] - height / 2)
+
+
+@dataclass(frozen=True)
+class TriangleMatch:
+    apex: int  # indices into the marker list given
+    base_left: int  # left of the heading (pad -y)
+    base_right: int
+    error: float  # largest deviation as a fraction of its tolerance (<= 1)
+    apex_px: np.ndarray
+    base_mid_px: np.ndarray
+
+    @property
+    def theta_deg(self) -> float:
+        """Signed angle from the image's vertical axis (top to bottom, P1P2) to apex->base midpoint."""
+        d = self.base_mid_px - self.apex_px
+        return math.degrees(math.atan2(-d[0], d[1]))
+
+
+def triangle_deviation(centres: np.ndarray, diameters: np.ndarray, apex: int, a: int, b: int,
+                       base_over_leg: float, leg_over_diameter: float) -> np.ndarray:
+    l1 = np.linalg.norm(centres[a] - centres[apex])
+    l2 = np.linalg.norm(centres[b] - centres[apex])
+    leg = (l1 + l2) / 2
+    base = np.linalg.norm(centres[a] - centres[b])
+    diameter = float(np.mean(diameters[[apex, a, b]]))
+    if leg <= 0 or diameter <= 0:
+        return np.array([np.inf, np.inf, np.inf])
+    return np.array([abs(l1 - l2) / leg, abs(base / leg - base_over_leg) / base_over_leg,
+                     abs(leg / diameter - leg_over_diameter) / leg_over_diameter])
+
+
+def find_triangle(markers: list[Box], shape: tuple[float, float],
+                  tolerance: tuple[float, float, float] = TRIANGLE_TOLERANCE,
+                  levelled: list[Box] | None = None) -> TriangleMatch | None:
+    """The pad's isosceles triangle among the small-pattern boxes; shape is the pad's
+    (base / leg, leg / ring diameter), from PatternPadGeometry.triangle_shape(). levelled: the
+    same boxes through level_boxes, to match on (with LEVELLED_TOLERANCE); the pixels reported
+    stay the image's."""
+    if len(markers) < 3:
+        return None
+    compared = levelled if levelled is not None else markers
+    centres = np.array([m.centre for m in compared])
+    diameters = np.array([m.diameter for m in compared])
+    tol = np.asarray(tolerance)
+    best = None
+    for triple in itertools.combinations(range(len(markers)), 3):
+        for apex in triple:
+            a, b = (i for i in triple if i != apex)
+            err = float(np.max(triangle_deviation(centres, diameters, apex, a, b, *shape) / tol))
+            if err <= 1.0 and (best is None or err < best[0]):
+                best = (err, apex, a, b)
+    if best is None:
+        return None
+    err, apex, a, b = best
+    centres = np.array([m.centre for m in markers])
+    mid = (centres[a] + centres[b]) / 2
+    d = mid - centres[apex]
+    # The camera sees the pad from above without a mirror: the base point on the left of the
+    # heading is the one with a negative cross product in image coordinates (x right, y down).
+    cross = d[0] * (centres[a][1] - centres[apex][1]) - d[1] * (centres[a][0] - centres[apex][0])
+    left, right = (a, b) if cross < 0 else (b, a)
+    return TriangleMatch(apex, left, right, err, centres[apex], mid)
+
+
+def level_boxes(boxes: list[Box], ideal_centres: np.ndarray, camera_matrix: np.ndarray, gravity_cam: np.ndarray) -> list[Box]:
+    """The boxes as a level camera at the same place would see them (pinhole, same focal length).
+
+    ideal_centres: the boxes' centres without lens distortion (N, 2); gravity_cam: the down
+    direction in the camera frame. Each box keeps its diameter, scaled by how much the turn
+    stretches the image at its centre."""
+    g = np.asarray(gravity_cam, float)
+    g = g / np.linalg.norm(g)
+    z = np.array([0.0, 0.0, 1.0])
+    axis = np.cross(g, z)
+    s, c = np.linalg.norm(axis), float(g @ z)
+    if s < 1e-9:
+        turn = np.eye(3)
+    else:
+        k = axis / s
+        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        turn = np.eye(3) + s * kx + (1 - c) * kx @ kx  # Rodrigues: takes g to straight down
+    k_inv = np.linalg.inv(camera_matrix)
+    f = camera_matrix[0, 0]
+
+    def level(uv):
+        r = turn @ (k_inv @ np.array([uv[0], uv[1], 1.0]))
+        return f * r[:2] / r[2]
+
+    out = []
+    for b, c_ideal in zip(boxes, ideal_centres):
+        h = b.diameter / 2
+        centre = level(c_ideal)
+        across = np.linalg.norm(level(c_ideal + [h, 0]) - level(c_ideal - [h, 0]))
+        down = np.linalg.norm(level(c_ideal + [0, h]) - level(c_ideal - [0, h]))
+        r = max(across, down) / 2
+        out.append(Box(centre[0] - r, centre[1] - r, centre[0] + r, centre[1] + r, b.score))
+    return out

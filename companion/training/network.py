@@ -1,0 +1,183 @@
+"""The pattern-pad detector: a small anchor-free YOLOX-style network with CBAM attention (seed 000 §3.2).
+
+CSP backbone (strides 2..32), CBAM after each of the three output stages (switchable, for the
+Table 4 ablation), a light PAFPN neck, and YOLOX's decoupled head (classification apart from
+box regression + objectness) on strides 8, 16, 32. The exported graph takes a BGR 0..255 image
+and gives one [1, N, 5 + C] output in the layout of a YOLOX export (raw box offsets and log
+sizes in grid cells; sigmoid objectness and class scores), so that the product's YOLOX decoder
+reads it. Needs torch (the `train` extra).
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+STRIDES = (8, 16, 32)
+
+
+class ConvBnAct(nn.Sequential):
+    def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, groups: int = 1):
+        super().__init__(nn.Conv2d(c_in, c_out, k, s, k // 2, groups=groups, bias=False), nn.BatchNorm2d(c_out), nn.SiLU(inplace=True))
+
+
+class DepthwiseSeparable(nn.Sequential):
+    def __init__(self, c_in: int, c_out: int, k: int = 3, s: int = 1):
+        super().__init__(ConvBnAct(c_in, c_in, k, s, groups=c_in), ConvBnAct(c_in, c_out, 1))
+
+
+class Bottleneck(nn.Module):
+    def __init__(self, c: int):
+        super().__init__()
+        self.conv = nn.Sequential(ConvBnAct(c, c, 1), ConvBnAct(c, c, 3))
+
+    def forward(self, x):
+        return x + self.conv(x)
+
+
+class CSPBlock(nn.Module):
+    """Cross-stage partial block: half the channels go through the bottlenecks."""
+
+    def __init__(self, c_in: int, c_out: int, n: int = 1):
+        super().__init__()
+        h = c_out // 2
+        self.a = ConvBnAct(c_in, h)
+        self.b = ConvBnAct(c_in, h)
+        self.m = nn.Sequential(*(Bottleneck(h) for _ in range(n)))
+        self.out = ConvBnAct(2 * h, c_out)
+
+    def forward(self, x):
+        return self.out(torch.cat([self.m(self.a(x)), self.b(x)], 1))
+
+
+class SPPF(nn.Module):
+    def __init__(self, c: int):
+        super().__init__()
+        self.reduce = ConvBnAct(c, c // 2)
+        self.pool = nn.MaxPool2d(5, 1, 2)
+        self.out = ConvBnAct(2 * c, c)
+
+    def forward(self, x):
+        x = self.reduce(x)
+        p1 = self.pool(x)
+        p2 = self.pool(p1)
+        return self.out(torch.cat([x, p1, p2, self.pool(p2)], 1))
+
+
+class CBAM(nn.Module):
+    """Channel attention (shared MLP over max- and average-pooled channels), then spatial
+    attention (a 7x7 convolution over the channel-wise max and mean): seed 000 Eqs. 1-2."""
+
+    def __init__(self, c: int, reduction: int = 8, kernel: int = 7):
+        super().__init__()
+        self.mlp = nn.Sequential(nn.Conv2d(c, max(c // reduction, 4), 1), nn.ReLU(inplace=True), nn.Conv2d(max(c // reduction, 4), c, 1))
+        self.spatial = nn.Conv2d(2, 1, kernel, padding=kernel // 2)
+
+    def forward(self, x):
+        channel = torch.sigmoid(self.mlp(torch.amax(x, dim=(2, 3), keepdim=True)) + self.mlp(torch.mean(x, dim=(2, 3), keepdim=True)))
+        x = x * channel
+        spatial = torch.sigmoid(self.spatial(torch.cat([torch.amax(x, 1, keepdim=True), torch.mean(x, 1, keepdim=True)], 1)))
+        return x * spatial
+
+
+class Backbone(nn.Module):
+    def __init__(self, attention: bool, widths=(16, 24, 48, 80, 112)):
+        super().__init__()
+        w = widths
+        self.stem = ConvBnAct(3, w[0], 3, 2)
+        self.dark2 = ConvBnAct(w[0], w[1], 3, 2)
+        self.dark3 = nn.Sequential(ConvBnAct(w[1], w[2], 3, 2), CSPBlock(w[2], w[2], 1))
+        self.dark4 = nn.Sequential(ConvBnAct(w[2], w[3], 3, 2), CSPBlock(w[3], w[3], 1))
+        self.dark5 = nn.Sequential(ConvBnAct(w[3], w[4], 3, 2), SPPF(w[4]), CSPBlock(w[4], w[4], 1))
+        make = (lambda c: CBAM(c)) if attention else (lambda c: nn.Identity())
+        self.att3, self.att4, self.att5 = make(w[2]), make(w[3]), make(w[4])
+        self.out_channels = (w[2], w[3], w[4])
+
+    def forward(self, x):
+        c3 = self.att3(self.dark3(self.dark2(self.stem(x))))
+        c4 = self.att4(self.dark4(c3))
+        c5 = self.att5(self.dark5(c4))
+        return c3, c4, c5
+
+
+class PAFPN(nn.Module):
+    def __init__(self, c3: int, c4: int, c5: int, width: int = 48):
+        super().__init__()
+        self.lat5 = ConvBnAct(c5, width)
+        self.top4 = CSPBlock(width + c4, width)
+        self.lat4 = ConvBnAct(width, width)
+        self.top3 = CSPBlock(width + c3, width)
+        self.down3 = ConvBnAct(width, width, 3, 2)
+        self.bottom4 = CSPBlock(2 * width, width)
+        self.down4 = ConvBnAct(width, width, 3, 2)
+        self.bottom5 = CSPBlock(2 * width, width)
+        self.up = nn.Upsample(scale_factor=2, mode="nearest")
+
+    def forward(self, feats):
+        c3, c4, c5 = feats
+        p5 = self.lat5(c5)
+        p4 = self.lat4(self.top4(torch.cat([self.up(p5), c4], 1)))
+        p3 = self.top3(torch.cat([self.up(p4), c3], 1))
+        n4 = self.bottom4(torch.cat([self.down3(p3), p4], 1))
+        n5 = self.bottom5(torch.cat([self.down4(n4), p5], 1))
+        return p3, n4, n5
+
+
+class DecoupledHead(nn.Module):
+    """YOLOX's head: per level, a 1x1 stem, then a classification branch and a regression
+    branch (box + objectness)."""
+
+    def __init__(self, classes: int, c_in: int = 48, width: int = 48):
+        super().__init__()
+        self.classes = classes
+        self.stems = nn.ModuleList(ConvBnAct(c_in, width) for _ in STRIDES)
+        self.cls_convs = nn.ModuleList(nn.Sequential(DepthwiseSeparable(width, width), DepthwiseSeparable(width, width)) for _ in STRIDES)
+        self.reg_convs = nn.ModuleList(nn.Sequential(DepthwiseSeparable(width, width), DepthwiseSeparable(width, width)) for _ in STRIDES)
+        self.cls_preds = nn.ModuleList(nn.Conv2d(width, classes, 1) for _ in STRIDES)
+        self.reg_preds = nn.ModuleList(nn.Conv2d(width, 4, 1) for _ in STRIDES)
+        self.obj_preds = nn.ModuleList(nn.Conv2d(width, 1, 1) for _ in STRIDES)
+        prior = -4.6  # sigmoid(-4.6) = 0.01: start sure there is nothing (as YOLOX does)
+        for conv in (*self.cls_preds, *self.obj_preds):
+            nn.init.constant_(conv.bias, prior)
+
+    def forward(self, feats):
+        """Per level [B, H*W, 4 + 1 + C]: raw box, objectness logit, class logits."""
+        out = []
+        for i, x in enumerate(feats):
+            x = self.stems[i](x)
+            c = self.cls_preds[i](self.cls_convs[i](x))
+            r = self.reg_convs[i](x)
+            y = torch.cat([self.reg_preds[i](r), self.obj_preds[i](r), c], 1)
+            out.append(y.flatten(2).transpose(1, 2))
+        return torch.cat(out, 1)
+
+
+class PatternDetector(nn.Module):
+    def __init__(self, classes: int = 2, attention: bool = True):
+        super().__init__()
+        self.backbone = Backbone(attention)
+        self.neck = PAFPN(*self.backbone.out_channels)
+        self.head = DecoupledHead(classes)
+        self.export_mode = False
+
+    def forward(self, bgr: torch.Tensor) -> torch.Tensor:
+        """bgr: [B, 3, S, S] in 0..255. Training: raw logits; export: YOLOX-export layout."""
+        y = self.head(self.neck(self.backbone(bgr / 255.0)))
+        if self.export_mode:
+            y = torch.cat([y[..., :4], torch.sigmoid(y[..., 4:])], -1)
+        return y
+
+
+def grids(size: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Cell (x, y) and stride of every output row, in the head's order."""
+    cells, strides = [], []
+    for s in STRIDES:
+        n = size // s
+        yy, xx = torch.meshgrid(torch.arange(n, device=device), torch.arange(n, device=device), indexing="ij")
+        cells.append(torch.stack([xx.reshape(-1), yy.reshape(-1)], 1))
+        strides.append(torch.full((n * n,), float(s), device=device))
+    return torch.cat(cells).float(), torch.cat(strides)
+
+
+def parameter_count(model: nn.Module) -> int:
+    return sum(p.numel() for p in model.parameters())

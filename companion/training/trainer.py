@@ -1,0 +1,361 @@
+"""Training of the pattern-pad detector on CPU, and its ONNX export (seed 000 §3.2).
+
+YOLOX's recipe at a small scale: SimOTA label assignment, IoU loss for the boxes and binary
+cross-entropy for objectness and classes, mosaic and colour augmentation (mosaic off for the
+last epochs), an exponential moving average of the weights, a cosine learning rate after a
+warm-up. Everything is seeded: the same command gives the same model. Needs torch.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .experiment import Experiment
+from .network import PatternDetector, grids, parameter_count
+from .synthetic import CLASSES, IGNORE_MIN_PX, LABEL_MIN_PX, LABEL_MIN_VISIBLE, write_dataset
+
+log = logging.getLogger("companion.training")
+
+FILL = 114
+CENTRE_RADIUS_STRIDES = 2.5
+IOU_COST_WEIGHT = 3.0
+BOX_LOSS_WEIGHT = 5.0
+DYNAMIC_K_CANDIDATES = 10
+
+
+# --------------------------------------------------------------------------- data
+
+
+class PatternDataset(torch.utils.data.Dataset):
+    """Rendered scenes with their COCO labels; augmentation seeded per (epoch, index)."""
+
+    def __init__(self, data_dir: Path, exp: Experiment):
+        self.dir = Path(data_dir)
+        coco = json.loads((self.dir / "annotations.json").read_text())
+        self.files = {im["id"]: im["file_name"] for im in coco["images"]}
+        self.ids = sorted(self.files)
+        self.labels: dict[int, list] = {i: [] for i in self.ids}
+        for a in coco["annotations"]:
+            x, y, w, h = a["bbox"]
+            self.labels[a["image_id"]].append((a["category_id"] - 1, x, y, x + w, y + h, a["iscrowd"]))
+        self.exp = exp
+        self.size = exp.input_size
+        self.out_size = exp.train_size
+        self.epoch = 0
+        self.mosaic = True
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def _load(self, k: int):
+        i = self.ids[k]
+        img = cv2.imread(str(self.dir / "images" / self.files[i]), cv2.IMREAD_COLOR)
+        if img.shape[0] != self.size:
+            f = self.size / img.shape[0]
+            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        else:
+            f = 1.0
+        lab = np.array(self.labels[i], np.float32).reshape(-1, 6)
+        lab[:, 1:5] *= f
+        return img, lab
+
+    def __getitem__(self, k: int):
+        rng = np.random.default_rng([self.exp.seed, self.epoch, k])
+        s = self.size
+        if self.mosaic and rng.random() < self.exp.mosaic_probability:
+            canvas = np.full((2 * s, 2 * s, 3), FILL, np.uint8)
+            xc, yc = rng.uniform(0.5 * s, 1.5 * s, 2)
+            labs = []
+            for j, kk in enumerate([k, *rng.integers(0, len(self), 3)]):
+                img, lab = self._load(int(kk))
+                x0 = xc - s if j in (0, 2) else xc
+                y0 = yc - s if j in (0, 1) else yc
+                xi, yi = int(round(x0)), int(round(y0))
+                dx0, dy0 = max(xi, 0), max(yi, 0)
+                dx1, dy1 = min(xi + s, 2 * s), min(yi + s, 2 * s)
+                canvas[dy0:dy1, dx0:dx1] = img[dy0 - yi:dy1 - yi, dx0 - xi:dx1 - xi]
+                lab = lab.copy()
+                lab[:, [1, 3]] += xi
+                lab[:, [2, 4]] += yi
+                labs.append(lab)
+            scale = rng.uniform(*self.exp.scale_range) * 0.5
+            centre = np.array([xc, yc])
+            img, lab = canvas, np.concatenate(labs)
+        else:
+            img, lab = self._load(k)
+            if rng.random() < 0.5:
+                img = np.ascontiguousarray(img[:, ::-1])
+                lab[:, [1, 3]] = s - lab[:, [3, 1]]
+            r = int(rng.integers(0, 4))
+            for _ in range(r):  # 90-degree turns keep boxes exact
+                img = np.ascontiguousarray(np.rot90(img))
+                lab[:, 1:5] = np.column_stack([lab[:, 2], s - lab[:, 3], lab[:, 4], s - lab[:, 1]])
+            scale = rng.uniform(*self.exp.scale_range)
+            centre = np.array([s / 2, s / 2])
+        # Out: a train_size window (smaller than the scenes: cheaper steps, same pixel scale).
+        o = self.out_size
+        shift = rng.uniform(-0.2, 0.2, 2) * s
+        m = np.array([[scale, 0, o / 2 + shift[0] - scale * centre[0]], [0, scale, o / 2 + shift[1] - scale * centre[1]]])
+        img = cv2.warpAffine(img, m, (o, o), flags=cv2.INTER_LINEAR, borderValue=(FILL, FILL, FILL))
+        lab = _affine_labels(lab, m, o)
+        img = _hsv_jitter(img, rng, self.exp.hsv_gains)
+        x = torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32))
+        return x, torch.from_numpy(lab)
+
+
+def _affine_labels(lab: np.ndarray, m: np.ndarray, s: int) -> np.ndarray:
+    if not len(lab):
+        return lab
+    out = lab.copy()
+    out[:, [1, 3]] = lab[:, [1, 3]] * m[0, 0] + m[0, 2]
+    out[:, [2, 4]] = lab[:, [2, 4]] * m[1, 1] + m[1, 2]
+    full = (out[:, 3] - out[:, 1]) * (out[:, 4] - out[:, 2])
+    diameter = np.maximum(out[:, 3] - out[:, 1], out[:, 4] - out[:, 2])
+    out[:, 1:5] = np.clip(out[:, 1:5], 0, s)
+    kept = (out[:, 3] - out[:, 1]) * (out[:, 4] - out[:, 2]) / np.maximum(full, 1e-6)
+    keep = (kept > 0.25) & (diameter >= IGNORE_MIN_PX) & (out[:, 3] - out[:, 1] > 1) & (out[:, 4] - out[:, 2] > 1)
+    out[:, 5] = np.maximum(out[:, 5], ((kept < LABEL_MIN_VISIBLE) | (diameter < LABEL_MIN_PX)).astype(np.float32))
+    return out[keep]
+
+
+def _hsv_jitter(img: np.ndarray, rng: np.random.Generator, gains) -> np.ndarray:
+    r = rng.uniform(-1, 1, 3) * gains + 1
+    hue, sat, val = cv2.split(cv2.cvtColor(img, cv2.COLOR_BGR2HSV))
+    x = np.arange(256, dtype=np.float32)
+    lut_h = ((x * r[0]) % 180).astype(np.uint8)
+    lut_s = np.clip(x * r[1], 0, 255).astype(np.uint8)
+    lut_v = np.clip(x * r[2], 0, 255).astype(np.uint8)
+    hsv = cv2.merge((cv2.LUT(hue, lut_h), cv2.LUT(sat, lut_s), cv2.LUT(val, lut_v)))
+    return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)
+
+
+def collate(batch):
+    return torch.stack([b[0] for b in batch]), [b[1] for b in batch]
+
+
+# --------------------------------------------------------------------------- loss
+
+
+def box_iou(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Pairwise IoU of xyxy boxes, [len(a), len(b)]."""
+    lt = torch.maximum(a[:, None, :2], b[None, :, :2])
+    rb = torch.minimum(a[:, None, 2:], b[None, :, 2:])
+    inter = (rb - lt).clamp(min=0).prod(-1)
+    area_a = (a[:, 2:] - a[:, :2]).clamp(min=0).prod(-1)
+    area_b = (b[:, 2:] - b[:, :2]).clamp(min=0).prod(-1)
+    return inter / (area_a[:, None] + area_b[None, :] - inter + 1e-9)
+
+
+def giou_loss(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    lt = torch.maximum(pred[:, :2], target[:, :2])
+    rb = torch.minimum(pred[:, 2:], target[:, 2:])
+    inter = (rb - lt).clamp(min=0).prod(-1)
+    union = (pred[:, 2:] - pred[:, :2]).clamp(min=0).prod(-1) + (target[:, 2:] - target[:, :2]).prod(-1) - inter
+    iou = inter / (union + 1e-9)
+    enclose = (torch.maximum(pred[:, 2:], target[:, 2:]) - torch.minimum(pred[:, :2], target[:, :2])).prod(-1)
+    return 1 - iou + (enclose - union) / (enclose + 1e-9)
+
+
+def decode_boxes(raw: torch.Tensor, cells: torch.Tensor, strides: torch.Tensor) -> torch.Tensor:
+    xy = (raw[..., :2] + cells) * strides[:, None]
+    wh = torch.exp(raw[..., 2:4].clamp(-10, 10)) * strides[:, None]
+    return torch.cat([xy - wh / 2, xy + wh / 2], -1)
+
+
+@torch.no_grad()
+def simota(boxes, obj, cls, centres, strides, gt_boxes, gt_cls, classes: int):
+    """YOLOX's SimOTA: candidates near each ground-truth box, a dynamic number of the cheapest
+    (class + IoU cost) per box. Returns (foreground mask [A], matched gt index [fg], IoU [fg])."""
+    x, y = centres[:, 0], centres[:, 1]
+    in_box = (x[None] > gt_boxes[:, None, 0]) & (x[None] < gt_boxes[:, None, 2]) & \
+             (y[None] > gt_boxes[:, None, 1]) & (y[None] < gt_boxes[:, None, 3])
+    gc = (gt_boxes[:, :2] + gt_boxes[:, 2:]) / 2
+    r = CENTRE_RADIUS_STRIDES * strides[None]
+    in_ctr = ((x[None] - gc[:, None, 0]).abs() < r) & ((y[None] - gc[:, None, 1]).abs() < r)
+    cand = (in_box | in_ctr).any(0)
+    fg = torch.zeros_like(cand)
+    if not cand.any():
+        return fg, torch.zeros(0, dtype=torch.long), torch.zeros(0)
+    ious = box_iou(gt_boxes, boxes[cand])
+    p = (torch.sigmoid(cls[cand]) * torch.sigmoid(obj[cand])[:, None]).sqrt()
+    onehot = F.one_hot(gt_cls, classes).float()
+    cls_cost = F.binary_cross_entropy(p[None].expand(len(gt_boxes), -1, -1).clamp(1e-6, 1 - 1e-6),
+                                      onehot[:, None].expand(-1, p.shape[0], -1), reduction="none").sum(-1)
+    cost = cls_cost + IOU_COST_WEIGHT * -torch.log(ious + 1e-8) + 1e5 * (~(in_box & in_ctr)[:, cand]).float()
+    k = torch.topk(ious, min(DYNAMIC_K_CANDIDATES, ious.shape[1]), dim=1).values.sum(1).int().clamp(min=1)
+    matching = torch.zeros_like(cost)
+    for g in range(len(gt_boxes)):
+        idx = torch.topk(cost[g], int(min(k[g], cost.shape[1])), largest=False).indices
+        matching[g, idx] = 1.0
+    multi = matching.sum(0) > 1
+    if multi.any():
+        best = cost[:, multi].argmin(0)
+        matching[:, multi] = 0.0
+        matching[best, multi.nonzero().squeeze(1)] = 1.0
+    fg_c = matching.sum(0) > 0
+    matched = matching[:, fg_c].argmax(0)
+    fg[cand.nonzero().squeeze(1)[fg_c]] = True
+    return fg, matched, ious[matched, fg_c]
+
+
+def detection_loss(out: torch.Tensor, targets: list[torch.Tensor], cells, strides, classes: int):
+    boxes = decode_boxes(out[..., :4], cells, strides)
+    obj_t = torch.zeros(out.shape[:2])
+    obj_w = torch.ones(out.shape[:2])
+    fg_boxes, fg_targets, fg_cls, fg_cls_t = [], [], [], []
+    centres = (cells + 0.5) * strides[:, None]
+    for b, t in enumerate(targets):
+        ignore = t[:, 5] > 0.5
+        gt = t[~ignore]
+        if len(gt):
+            fg, matched, iou = simota(boxes[b].detach(), out[b, :, 4].detach(), out[b, :, 5:].detach(), centres, strides,
+                                      gt[:, 1:5], gt[:, 0].long(), classes)
+            obj_t[b, fg] = 1.0
+            fg_boxes.append(boxes[b, fg])
+            fg_targets.append(gt[matched, 1:5])
+            fg_cls.append(out[b, fg, 5:])
+            fg_cls_t.append(F.one_hot(gt[matched, 0].long(), classes).float() * iou[:, None])
+        else:
+            fg = torch.zeros(out.shape[1], dtype=torch.bool)
+        if ignore.any():  # anchors inside an ignore region learn nothing about objectness
+            ib = t[ignore, 1:5]
+            inside = ((centres[None, :, 0] > ib[:, None, 0]) & (centres[None, :, 0] < ib[:, None, 2]) &
+                      (centres[None, :, 1] > ib[:, None, 1]) & (centres[None, :, 1] < ib[:, None, 3])).any(0)
+            obj_w[b, inside & ~fg] = 0.0
+    n_fg = max(sum(len(x) for x in fg_boxes), 1)
+    loss_obj = (F.binary_cross_entropy_with_logits(out[..., 4], obj_t, reduction="none") * obj_w).sum() / n_fg
+    if fg_boxes:
+        loss_box = giou_loss(torch.cat(fg_boxes), torch.cat(fg_targets)).sum() / n_fg
+        loss_cls = F.binary_cross_entropy_with_logits(torch.cat(fg_cls), torch.cat(fg_cls_t), reduction="sum") / n_fg
+    else:
+        loss_box = loss_cls = out.sum() * 0.0
+    parts = {"box": float(loss_box.detach()), "obj": float(loss_obj.detach()), "cls": float(loss_cls.detach())}
+    return BOX_LOSS_WEIGHT * loss_box + loss_obj + loss_cls, parts
+
+
+# --------------------------------------------------------------------------- training
+
+
+class ModelEMA:
+    """Exponential moving average of the weights (with YOLOX's ramp-up of the decay)."""
+
+    def __init__(self, model: nn.Module, decay: float):
+        import copy
+
+        self.ema = copy.deepcopy(model).eval()
+        for p in self.ema.parameters():
+            p.requires_grad_(False)
+        self.decay = decay
+        self.updates = 0
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        self.updates += 1
+        d = self.decay * (1 - math.exp(-self.updates / 2000))
+        msd = model.state_dict()
+        for k, v in self.ema.state_dict().items():
+            if v.dtype.is_floating_point:
+                v.mul_(d).add_(msd[k].detach(), alpha=1 - d)
+            else:
+                v.copy_(msd[k])
+
+
+def _param_groups(model: nn.Module, weight_decay: float):
+    decay, no_decay = [], []
+    for p in model.parameters():
+        (no_decay if p.ndim <= 1 else decay).append(p)
+    return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
+
+
+def train(exp: Experiment, progress: bool = True) -> dict:
+    """Render the training set if it is missing, train, export ONNX; returns a summary."""
+    from tqdm import tqdm
+
+    torch.manual_seed(exp.seed)
+    torch.set_num_threads(exp.threads)
+    if not (exp.data_dir / "annotations.json").is_file():
+        write_dataset(exp.data_dir, exp.train_images, exp.train_seed, progress=progress)
+    data = PatternDataset(exp.data_dir, exp)
+    loader = torch.utils.data.DataLoader(data, batch_size=exp.batch_size, shuffle=True, num_workers=1, collate_fn=collate,
+                                         drop_last=True, generator=torch.Generator().manual_seed(exp.seed),
+                                         persistent_workers=False)
+    model = PatternDetector(len(CLASSES), exp.attention)
+    ema = ModelEMA(model, exp.ema_decay)
+    opt = torch.optim.AdamW(_param_groups(model, exp.weight_decay), lr=exp.learning_rate)
+    cells, strides = grids(exp.train_size)
+    steps_per_epoch = len(loader)
+    total = exp.epochs * steps_per_epoch
+    warmup = int(exp.warmup_epochs * steps_per_epoch)
+    step = 0
+    started = time.perf_counter()
+    history = []
+    for epoch in range(exp.epochs):
+        data.epoch = epoch
+        data.mosaic = epoch < exp.epochs - exp.no_mosaic_last_epochs
+        model.train()
+        sums = {"loss": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
+        bar = tqdm(loader, desc=f"{exp.name} epoch {epoch + 1}/{exp.epochs}", unit="batch", disable=not progress, leave=False)
+        for images, targets in bar:
+            lr = exp.learning_rate * (step / max(warmup, 1) if step < warmup else
+                                      0.5 * (1 + math.cos(math.pi * (step - warmup) / max(total - warmup, 1))) * 0.95 + 0.05)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            out = model(images)
+            loss, parts = detection_loss(out, targets, cells, strides, len(CLASSES))
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            ema.update(model)
+            step += 1
+            sums["loss"] += float(loss)
+            for k, v in parts.items():
+                sums[k] += v
+            bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{lr:.2e}")
+        means = {k: round(v / steps_per_epoch, 4) for k, v in sums.items()}
+        history.append({"epoch": epoch + 1, **means, "minutes": round((time.perf_counter() - started) / 60, 1)})
+        log.info("epoch %d/%d %s", epoch + 1, exp.epochs, history[-1])
+        if progress:
+            tqdm.write(f"epoch {epoch + 1}/{exp.epochs}: {history[-1]}")
+        torch.save({"model": ema.ema.state_dict(), "epoch": epoch + 1}, exp.data_dir / f"{exp.name}-last.pt")
+    minutes = (time.perf_counter() - started) / 60
+    export_onnx(ema.ema, exp)
+    summary = {"experiment": {k: str(v) for k, v in asdict(exp).items()}, "parameters": parameter_count(model),
+               "gflops": round(gflops(ema.ema, exp.input_size), 3), "training_minutes": round(minutes, 1),
+               "history": history, "torch": torch.__version__}
+    exp.output.with_suffix(".json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def gflops(model: nn.Module, size: int) -> float:
+    """Forward GFLOPs at a size x size input (multiply-adds count as two)."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    model.eval()
+    with torch.no_grad(), FlopCounterMode(display=False) as counter:
+        model(torch.zeros(1, 3, size, size))
+    return counter.get_total_flops() / 1e9
+
+
+def export_onnx(model: PatternDetector, exp: Experiment) -> Path:
+    """ONNX with a free input size (square, a multiple of 32): the detector runs it at 320 px
+    around a found pad and at 640 px over whole frames."""
+    model = model.eval()
+    model.export_mode = True
+    exp.output.parent.mkdir(parents=True, exist_ok=True)
+    dummy = torch.zeros(1, 3, exp.input_size, exp.input_size)
+    torch.onnx.export(model, dummy, str(exp.output), input_names=["images"], output_names=["output"], opset_version=17,
+                      dynamo=False, dynamic_axes={"images": {2: "height", 3: "width"}, "output": {1: "anchors"}})
+    model.export_mode = False
+    return exp.output

@@ -1,0 +1,98 @@
+"""Seed 000's positioning rules and the pattern pad's pose, on boxes projected from known poses
+(the network's part is tested on rendered frames in test_pattern_detector.py)."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from companion.camera import CameraModel
+from companion.config import CameraConfig
+from companion.pads import PatternPadGeometry
+from companion.perception.pattern_pad import OUTER_FEATURE, PatternPoseSolver
+from companion.perception.pattern_positioning import Box, best_pad_box, choose_algorithm, image_offset
+
+CAMERA = CameraModel.from_config(CameraConfig(image_size=(1280, 720), camera_matrix=((914, 0, 640), (0, 914, 360), (0, 0, 1)),
+                                              distortion=(-0.06, 0.012, 0, 0, 0)))
+PAD = PatternPadGeometry(1.0)
+RIM = np.stack([np.cos(np.linspace(0, 2 * np.pi, 64, endpoint=False)), np.sin(np.linspace(0, 2 * np.pi, 64, endpoint=False))], 1)
+
+
+@pytest.mark.parametrize(("n", "algorithm"), [(0, "high"), (1, "high"), (3, "high"), (4, "low"), (7, "low"), (8, "high")])
+def test_switching_rule(n, algorithm):
+    assert choose_algorithm(n) == algorithm
+
+
+def test_high_altitude_scores_area_and_confidence():
+    small_sure = Box(0, 0, 10, 10, 0.95)
+    big_unsure = Box(100, 100, 130, 130, 0.6)  # S = 0.5 * 1 + 0.6 = 1.1 > 0.5 * 0.11 + 0.95
+    assert best_pad_box([small_sure]) is small_sure
+    assert best_pad_box([small_sure, big_unsure]) is big_unsure
+    assert best_pad_box([Box(0, 0, 30, 30, 0.3), Box(100, 100, 129, 129, 0.9)]).score == 0.9
+    assert image_offset(Box(600, 300, 700, 400, 0.9), 1280, 720) == (10.0, -10.0)
+
+
+def _pose(height, yaw_deg, tilt_deg=0.0, offset=(0.0, 0.0)):
+    """Camera from pad: the camera `height` above a point `offset` (pad frame), looking down, its
+    image top toward pad yaw `yaw_deg`, tilted about the camera's x axis."""
+    yaw = math.radians(yaw_deg)
+    # Camera axes in the pad frame: image up (-y_cam) along the heading direction turned by yaw.
+    up = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    z = np.array([0.0, 0.0, 1.0])
+    y = -up  # image down
+    x = np.cross(y, z)  # image right (x = y cross z in a right-handed camera frame)
+    r_pad_from_cam = np.column_stack([x, y, z])
+    tilt, _ = cv2.Rodrigues(np.array([math.radians(tilt_deg), 0.0, 0.0]))
+    r_cam_from_pad = (r_pad_from_cam @ tilt).T
+    centre = np.array([*offset, -height])
+    tvec = -r_cam_from_pad @ centre
+    return r_cam_from_pad, tvec
+
+
+def _boxes(r, t, with_outer=True):
+    rvec, _ = cv2.Rodrigues(r)
+    out = []
+    rings = [(c, PAD.marker_ring_radius_m, "marker") for c in PAD.marker_centres_m]
+    if with_outer:
+        rings.append((np.zeros(2), PAD.pad_ring_radius_m, "pad"))
+    for c, radius, label in rings:
+        pts = np.column_stack([c + RIM * radius, np.zeros(len(RIM))])
+        uv = CAMERA.project(pts, rvec, t)
+        out.append((label, Box(*uv.min(0), *uv.max(0), 0.9)))
+    return out
+
+
+@pytest.mark.parametrize(("height", "yaw", "tilt"), [(3.0, 0.0, 0.0), (2.0, 40.0, 8.0), (1.2, -120.0, 15.0), (5.0, 170.0, -10.0)])
+def test_low_altitude_pose_from_the_triangle(height, yaw, tilt):
+    r, t = _pose(height, yaw, tilt, offset=(0.05, -0.08))
+    solver = PatternPoseSolver(PAD, CAMERA)
+    gravity = r @ np.array([0.0, 0.0, 1.0])
+    obs = solver.observe(_boxes(r, t), 1.0, gravity)
+    assert solver.last_algorithm == "low"
+    assert obs is not None and obs.heading_known
+    assert set(obs.features_seen) >= {0, 1, 2, OUTER_FEATURE}
+    # Box centres of tilted rings are a little off their true centres: centimetres at most.
+    assert np.linalg.norm(obs.translation_cam_m - t) < 0.02 * height + 0.01
+    heading_err = math.degrees(math.acos(np.clip((obs.rotation_cam_from_pad[:, 0] @ r[:, 0]), -1, 1)))
+    assert heading_err < 2.0
+
+
+def test_high_altitude_pose_from_the_outer_ring_only():
+    r, t = _pose(30.0, 60.0, 3.0, offset=(1.0, 2.0))
+    solver = PatternPoseSolver(PAD, CAMERA)
+    boxes = [b for b in _boxes(r, t) if b[0] == "pad"]
+    obs = solver.observe(boxes, 1.0, r @ np.array([0.0, 0.0, 1.0]))
+    assert solver.last_algorithm == "high"
+    assert obs is not None and not obs.heading_known
+    assert obs.features_seen == (OUTER_FEATURE,)
+    # Range from the ring's size: within a few per cent at 30 m.
+    assert abs(np.linalg.norm(obs.translation_cam_m) - np.linalg.norm(t)) < 0.03 * np.linalg.norm(t)
+    direction = obs.translation_cam_m / np.linalg.norm(obs.translation_cam_m)
+    assert math.degrees(math.acos(direction @ (t / np.linalg.norm(t)))) < 0.2
+
+
+def test_no_pose_from_markers_that_do_not_form_the_triangle():
+    r, t = _pose(2.0, 10.0)
+    boxes = [b for i, b in enumerate(_boxes(r, t, with_outer=False)) if i not in (1,)]
+    assert PatternPoseSolver(PAD, CAMERA).observe(boxes, 1.0, r @ np.array([0.0, 0.0, 1.0])) is None
