@@ -566,11 +566,20 @@ def evaluate_models(models, test_dir, threads, json_out):
             click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
             sys.exit(2)
         write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
-    named = [(Path(m).stem, Path(m)) for m in models] or [(e.name, e.output) for e in EXPERIMENTS.values()]
-    missing = [str(p) for _, p in named if not p.is_file()]
-    if missing:
-        click.echo(f"error: model file not found: {', '.join(missing)}", err=True)
-        sys.exit(2)
+    if models:
+        named = [(Path(m).stem, Path(m)) for m in models]
+        missing = [str(p) for _, p in named if not p.is_file()]
+        if missing:
+            click.echo(f"error: model file not found: {', '.join(missing)}", err=True)
+            sys.exit(2)
+    else:
+        named = [(e.name, e.output) for e in EXPERIMENTS.values() if e.output.is_file()]
+        for e in EXPERIMENTS.values():
+            if not e.output.is_file():
+                click.echo(f"note: {e.output} not built yet (companion train --exp {e.name}); left out", err=True)
+        if not named:
+            click.echo("error: no pad model built", err=True)
+            sys.exit(2)
     rows = [evaluate(n, p, test, threads=threads) for n, p in named]
     click.echo(f"test set: {test} (held-out seed, harder conditions); latency: median per 640x480 frame, {threads} threads")
     click.echo(format_table(rows))

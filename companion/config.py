@@ -196,6 +196,9 @@ class AlignmentConfig(Strict):
     heading_search_min_height_m: PositiveFloat = 4.0
     """A pad whose heading shows only from closer (the pattern pad's small triangle) is descended
     to, centred, until its heading is seen, but not below this height above it."""
+    heading_search_timeout_s: PositiveFloat = 60.0
+    """Retry if that descent has not shown the heading within this time (timeout_s then counts from
+    the moment the heading is known)."""
 
 
 class PidConfig(Strict):

@@ -41,6 +41,20 @@ def camera_rotation_in_body(mount_yaw_deg: float) -> np.ndarray:
     return rot_z(math.radians(mount_yaw_deg)) @ R_BODY_FROM_CAMERA_DOWN
 
 
+def levelling_rotation(down: np.ndarray) -> np.ndarray:
+    """The rotation that takes the direction `down` (any frame) to +z: applied to a camera's rays,
+    it gives the view of a level camera at the same place."""
+    g = np.asarray(down, float)
+    g = g / np.linalg.norm(g)
+    axis = np.cross(g, np.array([0.0, 0.0, 1.0]))
+    s, c = float(np.linalg.norm(axis)), float(g[2])
+    if s < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    k = axis / s
+    kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + s * kx + (1 - c) * kx @ kx
+
+
 def wrap_pi(angle: float) -> float:
     """Angle wrapped into [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi

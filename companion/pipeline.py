@@ -124,7 +124,9 @@ class PerceptionPipeline:
         if self.monitor is None:
             return
         brightness = float(image[::16, ::16].mean())
-        surface = self.surface_check.check(image, obs) if (obs is not None and self.surface_check is not None) else None
+        # The printed pad can be compared only with a full pose (a heading too).
+        judge = obs is not None and obs.heading_known and self.surface_check is not None
+        surface = self.surface_check.check(image, obs) if judge else None
         self.monitor.add_look(PadLook(stamp, obs is not None, brightness, surface))
         if surface is not None and surface.cells_covered and self.recorder is not None:
             self.recorder.event("pad_surface", f"{surface.cells_covered}/{surface.cells_judged} cells covered", capture_t=stamp)

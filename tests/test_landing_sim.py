@@ -222,10 +222,10 @@ def test_sigterm_during_a_landing_hands_the_vehicle_to_its_fallback_and_exits_0(
     assert summary["autopilot"]["final_mode"] == "LAND"
 
 
-def test_daemon_waits_for_rtl_then_takes_over_and_lands(demo_mission):
-    from .conftest import with_settings
+def test_daemon_waits_for_rtl_then_takes_over_and_lands():
+    from .conftest import load_mission_for, with_settings
 
-    out = fly("rtl_trigger", mission=with_settings(demo_mission, trigger={"when": "rtl"}))
+    out = fly("rtl_trigger", mission=with_settings(load_mission_for("rtl_trigger"), trigger={"when": "rtl"}))
     report("rtl_trigger", out)
     rec = out.record
     t_rtl = rec.time_of_mode("RTL", cause="pilot")

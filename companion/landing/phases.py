@@ -128,6 +128,7 @@ class _Context:
     last_reason: str = ""
     hold_position: np.ndarray | None = None
     target: np.ndarray | None = None
+    heading_seen_t: float | None = None  # align_yaw: when the pad's heading was first known
 
 
 class LandingStateMachine:
@@ -411,15 +412,23 @@ class LandingStateMachine:
         if est is None:
             await self.switch_to_retry_climb("pad lost during yaw alignment")
             return
-        if await self._phase_timeout(self.m.alignment.timeout_s):
-            return
+        al = self.m.alignment
+        if not est.heading_known:
+            if await self._phase_timeout(al.heading_search_timeout_s):
+                return
+        else:
+            # The alignment's own time starts once the heading is known.
+            self.ctx.heading_seen_t = self.ctx.heading_seen_t or self.now()
+            if self.now() - self.ctx.heading_seen_t > al.timeout_s:
+                await self.switch_to_retry_climb(f"{self.phase.value} timed out after {al.timeout_s:.0f} s")
+                return
         pos = self.position()
         error = est.position_ned[:2] - pos[:2]
         height = self.height_above_pad()
         vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
         if not est.heading_known:
             # The pad's heading shows only from closer (the pattern pad's triangle): descend, centred.
-            floor = self.m.alignment.heading_search_min_height_m
+            floor = al.heading_search_min_height_m
             centred = self.centering.inside_cone(error, height)
             vz = self.centering.descent_speed(height) if centred and height > floor else 0.0
             self.ctx.hold_position = pos.copy()  # hold the height reached once the heading is seen

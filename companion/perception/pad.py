@@ -96,3 +96,42 @@ def _mirror(candidate, obj, img, camera):
     proj = camera.project(obj, rv2, tv2)
     err = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=1))))
     return rv2, tv2, err
+
+
+def solve_level_pose(obj_xy: np.ndarray, img: np.ndarray, camera, gravity_cam: np.ndarray):
+    """Pose of a level flat target from its points (pad frame x, y) and their distorted pixels,
+    with the down direction known in the camera frame (the vehicle's attitude): only the yaw,
+    the offsets and the height are left, a 2-D similarity in the levelled view (closed form,
+    Umeyama). Small targets seen from afar leave PnP's tilt nearly free (degrees of error from
+    a pixel of noise); the autopilot's attitude is good to a degree. (rvec, tvec, error px) or None."""
+    from ..geometry import levelling_rotation
+
+    obj_xy = np.asarray(obj_xy, float)[:, :2]
+    if len(obj_xy) < 2:
+        return None
+    ideal = camera.undistort_points(np.asarray(img, float))
+    rays = np.column_stack([ideal, np.ones(len(ideal))]) @ np.linalg.inv(camera.matrix).T
+    turn = levelling_rotation(gravity_cam)
+    lv = rays @ turn.T
+    if np.any(lv[:, 2] <= 0):
+        return None
+    q = lv[:, :2] / lv[:, 2:3]  # = (R p + t_xy) / height, in the level frame
+    mp, mq = obj_xy.mean(axis=0), q.mean(axis=0)
+    p0, q0 = obj_xy - mp, q - mq
+    a = float(np.sum(p0 * q0))
+    b = float(np.sum(p0[:, 0] * q0[:, 1] - p0[:, 1] * q0[:, 0]))
+    spread = float(np.sum(p0 ** 2))
+    if spread <= 0:
+        return None
+    yaw = np.arctan2(b, a)
+    scale = np.hypot(a, b) / spread
+    height = 1.0 / scale
+    c, s = np.cos(yaw), np.sin(yaw)
+    r_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    t_level = np.array([*((mq - scale * r_level[:2, :2] @ mp) * height), height])
+    rot = turn.T @ r_level
+    rvec, _ = cv2.Rodrigues(rot)
+    tvec = turn.T @ t_level
+    obj = np.column_stack([obj_xy, np.zeros(len(obj_xy))])
+    err = float(np.sqrt(np.mean(np.sum((camera.project(obj, rvec, tvec) - img) ** 2, axis=1))))
+    return rvec, tvec.reshape(3, 1), err

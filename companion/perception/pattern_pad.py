@@ -23,7 +23,7 @@ import numpy as np
 from ..camera import CameraModel
 from ..pads import PatternPadGeometry
 from .onnx_models import OnnxDetector
-from .pad import PadObservation, solve_planar_pose
+from .pad import PadObservation, solve_level_pose, solve_planar_pose
 from .pattern_positioning import LEVELLED_TOLERANCE, TRIANGLE_TOLERANCE, Box, best_pad_box, choose_algorithm, find_triangle, level_boxes
 
 LABELS = ["pad", "marker"]
@@ -36,6 +36,10 @@ WINDOW_MISSES_BEFORE_SEARCH = 3
 # A small pattern belongs to a pad-frame position if it lies within this many ring diameters.
 MATCH_DIAMETERS = 0.6
 HIGH_ALTITUDE_QUALITY = 0.35
+EDGE_PX = 2.0  # a box this close to the edge of what was looked at is cut by it
+NMS_IOU = 0.45
+# An outer box smaller than this fraction of what the small patterns' size implies is not the whole ring.
+SIZE_AGREEMENT = 0.75
 OUTER_FEATURE = 6  # features_seen id of the outer pattern (the small ones are 0..5)
 
 
@@ -50,15 +54,33 @@ class PatternPoseSolver:
         self._marker_obj = np.column_stack([pad.marker_centres_m, np.zeros(6)])
 
     def observe(self, boxes: list[tuple[str, Box]], timestamp: float, gravity_cam=None) -> PadObservation | None:
+        """The paper's switching rule picks the algorithm. Beyond it: if that one gives nothing, the
+        other is tried; and a triangle inside the chosen pad's box is used whatever the count (a
+        second pad or a spurious box in view pushes N past 7, and the paper would then discard a
+        visible triangle and the heading with it)."""
         pads = [b for lab, b in boxes if lab == "pad"]
         markers = [b for lab, b in boxes if lab == "marker"]
         self.last_algorithm = choose_algorithm(len(boxes))
-        obs = None
         if self.last_algorithm == "low":
-            obs = self._low_altitude(markers, pads, timestamp, gravity_cam)
-        if obs is None:
-            obs = self._high_altitude(pads, timestamp, gravity_cam)
-        return obs
+            return self._low_altitude(markers, pads, timestamp, gravity_cam) or \
+                self._high_altitude(self._consistent_pads(pads, markers), timestamp, gravity_cam)
+        pads = self._consistent_pads(pads, markers)
+        high = self._high_altitude(pads, timestamp, gravity_cam)
+        chosen = best_pad_box(pads)
+        inside = markers
+        if chosen is not None and not chosen.truncated:
+            inside = [m for m in markers if chosen.contains(m.centre, 0.1 * chosen.diameter)] or markers
+        low = self._low_altitude(inside, pads, timestamp, gravity_cam) if len(inside) >= 3 else None
+        return low or high
+
+    def _consistent_pads(self, pads: list[Box], markers: list[Box]) -> list[Box]:
+        """Outer boxes whose size agrees with the small patterns' (an outer ring bigger than the
+        view comes out as a smaller box that does not touch the edge: its size would lie about
+        the range). Those that disagree are kept, marked as cut."""
+        if not markers or not pads:
+            return pads
+        expected = float(np.median([m.diameter for m in markers])) * self.pad.pad_ring_radius_m / self.pad.marker_ring_radius_m
+        return [p if p.diameter > SIZE_AGREEMENT * expected else Box(p.x1, p.y1, p.x2, p.y2, p.score, True) for p in pads]
 
     def _low_altitude(self, markers: list[Box], pads: list[Box], t: float, gravity_cam) -> PadObservation | None:
         if gravity_cam is not None:  # in flight: match on the boxes as a level camera sees them
@@ -98,14 +120,19 @@ class PatternPoseSolver:
                               self._expected(rvec, tvec), err, quality, img, self._marker_obj[ids], heading_known=True)
 
     def _solve(self, named: dict[int, int], markers: list[Box], gravity_cam):
+        """With the attitude known, the level-pad pose (4 unknowns); without, planar PnP."""
         ids = sorted(named)
         obj = self._marker_obj[ids]
         img = np.array([markers[named[i]].centre for i in ids])
-        return solve_planar_pose(obj, img, self.camera, gravity_cam, max_error_px=max(3.0, 0.15 * markers[named[0]].diameter))
+        limit = max(3.0, 0.15 * markers[named[0]].diameter)
+        if gravity_cam is not None:
+            pose = solve_level_pose(obj, img, self.camera, gravity_cam)
+            return pose if pose is not None and pose[2] <= limit else None
+        return solve_planar_pose(obj, img, self.camera, None, max_error_px=limit)
 
     def _high_altitude(self, pads: list[Box], t: float, gravity_cam) -> PadObservation | None:
         box = best_pad_box(pads)
-        if box is None:
+        if box is None or box.truncated:  # a cut ring's size gives no range
             return None
         ray = self.camera.undistort_points(box.centre[None])[0]
         ray = np.linalg.inv(self.camera.matrix) @ np.array([ray[0], ray[1], 1.0])
@@ -136,8 +163,8 @@ class PatternPadDetector:
                  threads: int = 2):
         self.pad = pad
         self.camera = camera
-        self.search = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, input_size=acquisition_input_size)
-        self.track = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, input_size=tracking_input_size)
+        self.search = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, NMS_IOU, input_size=acquisition_input_size)
+        self.track = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, NMS_IOU, input_size=tracking_input_size)
         self.solver = PatternPoseSolver(pad, camera)
         self.window: tuple[float, float, float] | None = None  # centre x, y and side of the next window
         self._misses = 0
@@ -148,16 +175,25 @@ class PatternPadDetector:
     def detect_boxes(self, image: np.ndarray) -> list[tuple[str, Box]]:
         """(label, box) in full-image pixels, from the window if there is one, else the whole frame."""
         h, w = image.shape[:2]
+        x0 = y0 = 0
         if self.window is None:
             dets = self.search.detect(image)
-            x0 = y0 = 0
+        elif self.window[2] >= min(w, h):
+            # Close up, the pad needs more than a square window: the whole frame, into the tracking input.
+            dets = self.track.detect(image)
         else:
             cx, cy, side = self.window
-            side = int(min(side, w, h))
+            side = int(side)
             x0 = int(np.clip(cx - side / 2, 0, w - side))
             y0 = int(np.clip(cy - side / 2, 0, h - side))
             dets = self.track.detect(np.ascontiguousarray(image[y0:y0 + side, x0:x0 + side]))
-        return [(d.label, Box(d.box[0] + x0, d.box[1] + y0, d.box[2] + x0, d.box[3] + y0, d.score)) for d in dets]
+            w = h = side
+        out = []
+        for d in dets:
+            x1, y1, x2, y2 = d.box
+            cut = x1 < EDGE_PX or y1 < EDGE_PX or x2 > w - EDGE_PX or y2 > h - EDGE_PX
+            out.append((d.label, Box(x1 + x0, y1 + y0, x2 + x0, y2 + y0, d.score, cut)))
+        return out
 
     def _update_window(self, box: tuple[float, float, float, float] | None) -> None:
         if box is None:

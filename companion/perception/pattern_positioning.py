@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..geometry import levelling_rotation
+
 LOW_ALTITUDE_MIN_BOXES = 4
 LOW_ALTITUDE_MAX_BOXES = 7
 HIGH_ALTITUDE_AREA_WEIGHT = 0.5
@@ -50,6 +52,7 @@ class Box:
     x2: float
     y2: float
     score: float
+    truncated: bool = False  # cut by the edge of the frame or of the window looked at
 
     @property
     def centre(self) -> np.ndarray:
@@ -58,6 +61,9 @@ class Box:
     @property
     def area(self) -> float:
         return max(self.x2 - self.x1, 0.0) * max(self.y2 - self.y1, 0.0)
+
+    def contains(self, point, margin: float = 0.0) -> bool:
+        return self.x1 - margin <= point[0] <= self.x2 + margin and self.y1 - margin <= point[1] <= self.y2 + margin
 
     @property
     def diameter(self) -> float:
@@ -154,17 +160,7 @@ def level_boxes(boxes: list[Box], ideal_centres: np.ndarray, camera_matrix: np.n
     ideal_centres: the boxes' centres without lens distortion (N, 2); gravity_cam: the down
     direction in the camera frame. Each box keeps its diameter, scaled by how much the turn
     stretches the image at its centre."""
-    g = np.asarray(gravity_cam, float)
-    g = g / np.linalg.norm(g)
-    z = np.array([0.0, 0.0, 1.0])
-    axis = np.cross(g, z)
-    s, c = np.linalg.norm(axis), float(g @ z)
-    if s < 1e-9:
-        turn = np.eye(3)
-    else:
-        k = axis / s
-        kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-        turn = np.eye(3) + s * kx + (1 - c) * kx @ kx  # Rodrigues: takes g to straight down
+    turn = levelling_rotation(gravity_cam)
     k_inv = np.linalg.inv(camera_matrix)
     f = camera_matrix[0, 0]
 

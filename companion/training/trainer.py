@@ -335,7 +335,39 @@ def train(exp: Experiment, progress: bool = True) -> dict:
                "gflops": round(gflops(ema.ema, exp.input_size), 3), "training_minutes": round(minutes, 1),
                "history": history, "torch": torch.__version__}
     exp.output.with_suffix(".json").write_text(json.dumps(summary, indent=1))
+    write_provenance(exp, summary)
     return summary
+
+
+def write_provenance(exp: Experiment, summary: dict) -> Path:
+    """A human-readable record next to the model: how to rebuild it, from what, and what it cost."""
+    import hashlib
+    import platform
+
+    sha = hashlib.sha256(exp.output.read_bytes()).hexdigest()
+    last = summary["history"][-1] if summary["history"] else {}
+    lines = [
+        f"# Provenance: {exp.output.name}",
+        "",
+        f"Trained by this project, `companion train --exp {exp.name}` (torch {summary['torch']}, CPU,"
+        f" {exp.threads} threads, {platform.machine()}). Do not edit by hand; rerun the command.",
+        "",
+        f"- ONNX sha256 `{sha}`; {summary['parameters']} parameters, {summary['gflops']} GFLOPs at {exp.input_size} px.",
+        f"- Data: {exp.train_images} synthetic scenes rendered by `companion make-dataset --split train` (seed"
+        f" {exp.train_seed}; scikit-image's sample photographs and procedural ground as backgrounds; labels from the"
+        " rendering). Nothing downloaded.",
+        f"- Recipe: {exp.epochs} epochs, batch {exp.batch_size}, AdamW lr {exp.learning_rate} (cosine, warm-up"
+        f" {exp.warmup_epochs} epoch), EMA {exp.ema_decay}, mosaic p {exp.mosaic_probability} (off for the last"
+        f" {exp.no_mosaic_last_epochs} epochs), HSV jitter {exp.hsv_gains}, scale {exp.scale_range}, {exp.train_size} px"
+        f" training windows, CBAM {'on' if exp.attention else 'off'}, seed {exp.seed}.",
+        f"- Training time: {summary['training_minutes']} min; last epoch's mean loss {last.get('loss')}.",
+        f"- Full record: `{exp.output.with_suffix('.json').name}` (per-epoch losses and times).",
+        "- Licence: the project's (MIT); the weights derive from no third-party model.",
+        "",
+    ]
+    path = exp.output.with_suffix(".md")
+    path.write_text("\n".join(lines))
+    return path
 
 
 def gflops(model: nn.Module, size: int) -> float:
