@@ -40,6 +40,8 @@ EDGE_PX = 2.0  # a box this close to the edge of what was looked at is cut by it
 NMS_IOU = 0.45
 # An outer box smaller than this fraction of what the small patterns' size implies is not the whole ring.
 SIZE_AGREEMENT = 0.75
+MIN_REFINE_RADIUS_PX = 5.0  # smaller patterns keep the network's centre
+REFINE_WINDOW_RADII = 1.6  # the window around a small pattern for its refinement, in ring radii
 OUTER_FEATURE = 6  # features_seen id of the outer pattern (the small ones are 0..5)
 
 
@@ -157,6 +159,43 @@ class PatternPoseSolver:
         return tuple(int(i) for i in np.nonzero(inside)[0])
 
 
+def refine_centre(gray: np.ndarray, box: Box) -> Box:
+    """A small pattern's centre to a fraction of a pixel, from the full-resolution image: the
+    ellipse fitted to its ring's outer edge (the ring is a closed dark annulus apart from the
+    square frame around it, so its outline is found whatever the lighting, by Otsu's threshold).
+    The network's box centre, from an input shrunk 2-4 times, is good to a few pixels only; the
+    pad's heading and landing point need better. The box is kept where no ring is found."""
+    r = box.diameter / 2
+    if r < MIN_REFINE_RADIUS_PX:
+        return box
+    h, w = gray.shape
+    c = box.centre
+    half = REFINE_WINDOW_RADII * r
+    x0, y0 = int(max(c[0] - half, 0)), int(max(c[1] - half, 0))
+    x1, y1 = int(min(c[0] + half, w)), int(min(c[1] + half, h))
+    patch = gray[y0:y1, x0:x1]
+    if patch.size == 0:
+        return box
+    _, dark = cv2.threshold(patch, 0, 255, cv2.THRESH_BINARY_INV + cv2.THRESH_OTSU)
+    contours, _ = cv2.findContours(dark, cv2.RETR_LIST, cv2.CHAIN_APPROX_NONE)
+    best, best_d = None, np.inf
+    for cnt in contours:
+        if len(cnt) < 12:
+            continue
+        (ex, ey), (a1, a2), _ = cv2.fitEllipse(cnt)
+        major, minor = max(a1, a2), min(a1, a2)
+        if not (0.75 * box.diameter < major < 1.25 * box.diameter) or minor < 0.6 * major:
+            continue
+        centre = np.array([ex + x0, ey + y0])
+        d = float(np.linalg.norm(centre - c))
+        if d < 0.5 * r and d < best_d:
+            best, best_d = centre, d
+    if best is None:
+        return box
+    d = best - c
+    return Box(box.x1 + d[0], box.y1 + d[1], box.x2 + d[0], box.y2 + d[1], box.score, box.truncated)
+
+
 class PatternPadDetector:
     def __init__(self, pad: PatternPadGeometry, camera: CameraModel, model: Path = DEFAULT_PATTERN_MODEL,
                  score_threshold: float = 0.3, acquisition_input_size: int = 640, tracking_input_size: int = 320,
@@ -188,11 +227,19 @@ class PatternPadDetector:
             y0 = int(np.clip(cy - side / 2, 0, h - side))
             dets = self.track.detect(np.ascontiguousarray(image[y0:y0 + side, x0:x0 + side]))
             w = h = side
+        gray = None
         out = []
         for d in dets:
             x1, y1, x2, y2 = d.box
             cut = x1 < EDGE_PX or y1 < EDGE_PX or x2 > w - EDGE_PX or y2 > h - EDGE_PX
-            out.append((d.label, Box(x1 + x0, y1 + y0, x2 + x0, y2 + y0, d.score, cut)))
+            box = Box(x1 + x0, y1 + y0, x2 + x0, y2 + y0, d.score, cut)
+            if d.label == "marker" and not cut:
+                gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if gray is None else gray
+                box = refine_centre(gray, box)
+                # Two boxes on one ring (refined onto the same centre): keep the surer (first) one.
+                if any(lab == "marker" and np.linalg.norm(o.centre - box.centre) < 0.2 * o.diameter for lab, o in out):
+                    continue
+            out.append((d.label, box))
         return out
 
     def _update_window(self, box: tuple[float, float, float, float] | None) -> None:
