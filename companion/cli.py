@@ -523,7 +523,8 @@ def make_dataset(split, out_dir, images, seed):
 @main.command()
 @click.option("--exp", "exp_name", default="ayolox", show_default=True, help="experiment (companion/training/experiment.py)")
 @click.option("--epochs", type=int, default=None, help="override the experiment's epochs (quick trials)")
-def train(exp_name, epochs):
+@click.option("--threads", type=int, default=None, help="torch threads (default: the experiment's)")
+def train(exp_name, epochs, threads):
     """Train the pattern-pad detector on CPU and export ONNX (needs the `train` extra: torch)."""
     import dataclasses
 
@@ -540,6 +541,8 @@ def train(exp_name, epochs):
     exp = EXPERIMENTS[exp_name]
     if epochs is not None:
         exp = dataclasses.replace(exp, epochs=epochs)
+    if threads is not None:
+        exp = dataclasses.replace(exp, threads=threads)
     summary = run_training(exp)
     click.echo(f"wrote {exp.output} ({summary['parameters']} parameters, {summary['training_minutes']} min)")
 

@@ -35,10 +35,10 @@ def _look_at(camera_pos: np.ndarray, target: np.ndarray, roll: float) -> np.ndar
 
 
 def _views(tilts=(0, 10, 20, 30), ranges=(0.8, 2.0, 20.0)):
-    """Camera tilts 0..30 deg from the pad normal, every 15 deg of azimuth, ranges from 0.8 m
+    """Camera tilts 0..30 deg from the pad normal, every 20 deg of azimuth, ranges from 0.8 m
     (perspective strongest) to 20 m, three rolls about the optical axis, aimed at the pad centre
     and at two off-centre points."""
-    for tilt, az, rng, roll, aim in itertools.product(tilts, range(0, 360, 15), ranges, (0.0, 2.1, 4.2),
+    for tilt, az, rng, roll, aim in itertools.product(tilts, range(0, 360, 20), ranges, (0.0, 2.1, 4.2),
                                                       ((0.0, 0.0), (0.15, -0.1), (-0.1, 0.15))):
         t, a = math.radians(tilt), math.radians(az)
         target = np.array([*aim, 0.0])

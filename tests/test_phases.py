@@ -72,6 +72,7 @@ class FakeLink:
             return False
         dt, self._t = now - self._t, now
         self.pos += np.array([sp.north_m_s, sp.east_m_s, sp.down_m_s]) * min(dt, 0.1)
+        self.telemetry.yaw = math.radians(sp.yaw_deg)  # turns at once
         if self.pos[2] >= 0:
             self.pos[2] = 0.0
             self.telemetry.landed_state = "ON_GROUND"
@@ -98,21 +99,27 @@ class FakeLink:
 
 
 class ScriptedPipeline:
-    """A pad estimate that the test switches on and off."""
+    """A pad estimate that the test switches on and off; heading_from_height: the pad's heading
+    is known only below this height (the pattern pad's triangle), given the link to ask."""
 
-    def __init__(self, pad_ned=(0.0, 0.0, 0.0)):
+    def __init__(self, pad_ned=(0.0, 0.0, 0.0), heading=0.0, heading_from_height=None, link=None):
         self.pad = np.array(pad_ned, float)
         self.visible = True
         self.detections = 0
         self.error = None
         self._est = None
+        self.heading = heading
+        self.heading_from_height = heading_from_height
+        self.link = link
 
     @property
     def estimate(self):
         if self.visible:
             self.detections += 1
             now = time.monotonic()
-            self._est = TargetEstimate(self.pad.copy(), np.zeros(2), 0.0, np.eye(5) * 1e-4, now, now, self.detections)
+            known = self.heading_from_height is None or -self.link.pos[2] < self.heading_from_height
+            self._est = TargetEstimate(self.pad.copy(), np.zeros(2), self.heading if known else 0.0, np.eye(5) * 1e-4, now, now,
+                                       self.detections, known)
         return self._est
 
 
@@ -153,6 +160,24 @@ def test_pad_seen_throughout_lands(demo_mission):
     assert phases(result)[:4] == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.ALIGN_YAW, Phase.CENTER_DESCEND]
     assert not link.telemetry.armed
     assert any(t.startswith("PL landed") for t in link.texts)
+
+
+def test_an_unseen_heading_is_searched_by_descending_then_aligned(demo_mission):
+    link = FakeLink(start_ned=(0.0, 0.0, -8.0))
+    pipe = ScriptedPipeline(heading=math.radians(40.0), heading_from_height=5.0, link=link)
+    m = mission(demo_mission, approach={"altitude_m": 8.0}, descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0},
+                alignment={"heading_search_min_height_m": 3.0})
+    machine = LandingStateMachine(m, link, pipe)
+    heights = {}
+    machine.on_transition = lambda phase, reason: heights.setdefault(phase, -link.pos[2])
+    result = run(machine)
+    assert result.outcome is Phase.LANDED
+    assert phases(result)[:4] == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.ALIGN_YAW, Phase.CENTER_DESCEND]
+    # Aligned below the height where the heading shows, not below the search's floor.
+    assert 3.0 - 0.2 < heights[Phase.CENTER_DESCEND] < 5.0
+    # Until the heading was known the vehicle held the mission's heading, then turned to the pad's.
+    yaws = [sp.yaw_deg for _, sp in link.sent]
+    assert yaws[0] == pytest.approx(0.0) and yaws[-1] == pytest.approx(40.0)
 
 
 def test_target_lost_retries_then_falls_back(demo_mission):
