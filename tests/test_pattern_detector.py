@@ -11,7 +11,7 @@ from companion.config import CameraConfig, load_mission
 from companion.geometry import camera_rotation_in_body, rot_ned_from_body
 from companion.pads import PatternPadGeometry
 from companion.perception.pattern_pad import DEFAULT_PATTERN_MODEL, PatternPadDetector
-from companion.perception.pattern_positioning import LEVELLED_TOLERANCE, best_pad_box, find_triangle, level_boxes
+from companion.perception.pattern_positioning import LEVELLED_TOLERANCE, best_pad_box, find_triangle, level_boxes, plausible_pads
 from companion.training.synthetic import PadPose, paste_pad, ring_labels
 from sitl.render import SceneRenderer, camera_pose
 
@@ -51,9 +51,9 @@ def test_low_altitude_heading_and_landing_point_on_rendered_frames(detector, hei
     img, pose, gravity = _view(height, north, east, math.radians(yaw_deg))
     detector.window = None
     detector.detect(img, 0.0, gravity)  # finds the pad in the whole frame, then looks in its window
-    boxes = detector.detect_boxes(img)
-    markers = [b for lab, b in boxes if lab == "marker"]
-    assert 4 <= len(boxes) <= 7, f"{len(boxes)} boxes: the low-altitude algorithm should apply"
+    obs = detector.detect(img, 0.0, gravity)
+    assert obs is not None and obs.heading_known and {0, 1, 2} <= set(obs.features_seen)  # the low-altitude pose
+    markers = [b for lab, b in detector.last_boxes if lab == "marker"]
     ideal = CAMERA.undistort_points(np.array([m.centre for m in markers]))
     match = find_triangle(markers, PAD.triangle_shape(), LEVELLED_TOLERANCE, level_boxes(markers, ideal, CAMERA.matrix, gravity))
     assert match is not None
@@ -75,7 +75,7 @@ def test_high_altitude_picks_the_nearer_pad_among_several(detector):
         assert paste_pad(img, p, PAD, rng)
     detector.window = None
     pads = [b for lab, b in detector.detect_boxes(img) if lab == "pad"]
-    assert len(pads) == 2
+    assert len(plausible_pads(pads)) == 2
     chosen = best_pad_box(pads)
     x, y, w, h = ring_labels(near, PAD, 640, None)[0].box
     assert abs(chosen.centre[0] - (x + w / 2)) < 2.0 and abs(chosen.centre[1] - (y + h / 2)) < 2.0

@@ -30,6 +30,9 @@ def test_high_altitude_scores_area_and_confidence():
     assert best_pad_box([small_sure]) is small_sure
     assert best_pad_box([small_sure, big_unsure]) is big_unsure
     assert best_pad_box([Box(0, 0, 30, 30, 0.3), Box(100, 100, 129, 129, 0.9)]).score == 0.9
+    # A box around another pad is no pad (the area term would favour it).
+    around = Box(-50, -50, 60, 60, 0.7)
+    assert best_pad_box([small_sure, around]) is small_sure
     assert image_offset(Box(600, 300, 700, 400, 0.9), 1280, 720) == (10.0, -10.0)
 
 

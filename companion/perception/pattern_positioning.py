@@ -76,8 +76,16 @@ def choose_algorithm(n_boxes: int) -> str:
     return "low" if LOW_ALTITUDE_MIN_BOXES <= n_boxes <= LOW_ALTITUDE_MAX_BOXES else "high"
 
 
+def plausible_pads(pads: list[Box]) -> list[Box]:
+    """Outer boxes without another outer box inside: a pad's ring holds only small patterns, so
+    a box around other pads is a false detection (the area term of S would otherwise favour it)."""
+    return [p for p in pads if not any(q is not p and q.diameter < 0.5 * p.diameter and p.contains(q.centre) for q in pads)]
+
+
 def best_pad_box(pads: list[Box]) -> Box | None:
-    """Algorithm 1: the only outer box, or the one with the highest S = 0.5 * A + P."""
+    """Algorithm 1: the only outer box, or the one with the highest S = 0.5 * A + P (among the
+    plausible ones)."""
+    pads = plausible_pads(pads)
     if not pads:
         return None
     if len(pads) == 1:
