@@ -84,9 +84,9 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
     if loaded.mission.pad.type == "pattern":
         # The budget is per 640x480 frame through the network's 320 px input.
         small = [cv2.resize(v[0], (640, 480), interpolation=cv2.INTER_AREA) for v in views]
-        stage(f"pattern detector network (640x480 frame, {detector.track.input_size} px input, {threads} thr)",
+        stage(f"pattern detector network (640x480, {detector.track.input_size} px input, {threads} thr)",
               detector.track.detect, small)
-        stage(f"pattern detector network (whole frame, {detector.search.input_size} px input, while searching)",
+        stage(f"pattern detector network (searching, {detector.search.input_size} px input)",
               detector.search.detect, [v[0] for v in views[: max(5, frames // 4)]])
         stage("pattern pad: window + network + positioning + PnP", lambda v: detector.detect(v[0], 0.0, gravity(v)), views)
     else:
@@ -186,7 +186,10 @@ def format_bench(results: list[StageTiming]) -> str:
     lines = [f"{'stage':<50} {'median ms':>10} {'p99 ms':>8} {'FPS':>8} {'CPU ms/frame':>13}", "-" * 93]
     for r in results:
         lines.append(f"{r.stage:<50} {r.median_ms:>10.2f} {r.p99_ms:>8.2f} {r.fps:>8.0f} {r.cpu_ms_per_frame:>13.2f}")
-    landing = [r for r in results if not r.stage.startswith(("obstacle", "safety")) and math.isfinite(r.median_ms)]
+    # The per-frame chain: the network-only rows are parts of the pattern pad's row, and the
+    # whole-frame search runs only until the pad is found.
+    landing = [r for r in results if not r.stage.startswith(("obstacle", "safety", "pattern detector network"))
+               and math.isfinite(r.median_ms)]
     total = sum(r.median_ms for r in landing)
     lines.append("-" * 93)
     lines.append(f"{'landing pipeline without obstacle detection':<50} {total:>10.2f} {'':>8} {1000 / total:>8.0f}")

@@ -356,7 +356,8 @@ def make_board(board, squares, square_mm, marker_mm, dictionary, out_stem):
 @main.command("make-pad")
 @click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True, type=click.Path(dir_okay=False))
 @click.option("--out", "out_stem", default="pad", show_default=True, help="output path without suffix")
-def make_pad(mission_path, out_stem):
+@click.option("--dpi", default=150, show_default=True, type=click.IntRange(20, 600), help="resolution of the PNG and the PDF")
+def make_pad(mission_path, out_stem, dpi):
     """Write the mission's pad as a printable sheet (PNG and PDF, true scale)."""
     from pathlib import Path
 
@@ -368,7 +369,7 @@ def make_pad(mission_path, out_stem):
     except CompanionError as exc:
         _fail(exc)
     pad = pad_geometry_of(loaded.mission.pad)
-    img = pad.draw(px_per_m=150 / 0.0254)
+    img = pad.draw(px_per_m=dpi / 0.0254)
     if isinstance(pad, ArucoPadGeometry):
         markers = ", ".join(f"id {m.id}: {m.size_m * 1000:.0f} mm at ({m.x_m * 1000:+.0f}, {m.y_m * 1000:+.0f}) mm"
                             for m in pad.markers)

@@ -12,16 +12,16 @@ from .conftest import REPO
 @pytest.mark.parametrize(("mission", "side_m"), [("demo.yaml", 1.2), ("pattern.yaml", 1.0)])
 def test_make_pad_writes_a_true_scale_sheet(tmp_path, mission, side_m):
     out = tmp_path / "pad"
-    result = CliRunner().invoke(main, ["make-pad", "--mission", str(REPO / "missions" / mission), "--out", str(out)])
+    result = CliRunner().invoke(main, ["make-pad", "--mission", str(REPO / "missions" / mission), "--out", str(out), "--dpi", "50"])
     assert result.exit_code == 0, result.output
-    assert out.with_suffix(".pdf").stat().st_size > 10_000
+    assert out.with_suffix(".pdf").stat().st_size > 5_000
     png = out.with_suffix(".png")
     img = cv2.imread(str(png), cv2.IMREAD_GRAYSCALE)
-    # 150 dots per inch: the PNG is the pad itself, side_m across.
-    assert abs(img.shape[1] - side_m / 0.0254 * 150) <= 1
+    # 50 dots per inch here (150 by default): the PNG is the pad itself, side_m across.
+    assert abs(img.shape[1] - side_m / 0.0254 * 50) <= 1
     # The PNG carries its resolution, so that it prints at true scale.
     from PIL import Image
 
     dpi = Image.open(png).info["dpi"]
-    assert abs(dpi[0] - 150) < 0.5
+    assert abs(dpi[0] - 50) < 0.5
     assert img.min() < 30 and img.max() > 225  # black print on white

@@ -44,7 +44,7 @@ TEST_DIR = REPO / "data" / "pattern_test"
 
 # The shipped model, and seed 000's Table 4 ablation (CBAM on / off) as a pair with one shorter
 # recipe: the pair is the controlled comparison; the shipped model has the longer schedule.
-ABLATION_EPOCHS = 4
+ABLATION_EPOCHS = 2
 EXPERIMENTS = {
     "ayolox": Experiment("ayolox", epochs=15),
     "ablation-cbam": Experiment("ablation-cbam", epochs=ABLATION_EPOCHS, output=PAD_MODEL_DIR / "ablation" / "cbam.onnx"),
