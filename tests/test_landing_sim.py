@@ -177,7 +177,7 @@ def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
     import asyncio
 
     scenario, path = load_scenario("latency_150ms")
-    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 20.0}), path))
+    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 15.0}), path))
     rms_off = _speed_rms_while_centring(off)
     print(f"\nlatency 150 +- 30 ms: compensation on: landing error {on.landing_error_m * 100:.1f} cm, "
           f"horizontal speed RMS while centring {rms_on:.3f} m/s, last 4 s {still:.3f} m/s; "

@@ -13,7 +13,8 @@ PATTERN_MISSION = REPO / "missions" / "pattern.yaml"
 
 
 def test_pattern_pad_landing_from_30m_in_calm_air():
-    out = fly("pattern_calm", mission=load_mission(PATTERN_MISSION))
+    # The fastest descent the vehicle allows while high up: a shorter test, the same last metres.
+    out = fly("pattern_calm", mission=load_mission(PATTERN_MISSION, ["descent.max_speed_m_s=2.0"]))
     report("pattern_calm", out)
     assert out.result.outcome is Phase.LANDED, out.result.reason
     phases = [t.phase for t in out.result.transitions]
