@@ -55,6 +55,14 @@ def levelling_rotation(down: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * kx + (1 - c) * kx @ kx
 
 
+def level_rays(ideal_px: np.ndarray, camera_matrix: np.ndarray, down: np.ndarray) -> np.ndarray:
+    """Rays (N, 3) through undistorted pixels (N, 2), turned into the frame of a level camera at
+    the same place (z along `down`, given in the camera frame)."""
+    px = np.asarray(ideal_px, float).reshape(-1, 2)
+    rays = np.column_stack([px, np.ones(len(px))]) @ np.linalg.inv(camera_matrix).T
+    return rays @ levelling_rotation(down).T
+
+
 def wrap_pi(angle: float) -> float:
     """Angle wrapped into [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi

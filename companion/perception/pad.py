@@ -104,15 +104,13 @@ def solve_level_pose(obj_xy: np.ndarray, img: np.ndarray, camera, gravity_cam: n
     the offsets and the height are left, a 2-D similarity in the levelled view (closed form,
     Umeyama). Small targets seen from afar leave PnP's tilt nearly free (degrees of error from
     a pixel of noise); the autopilot's attitude is good to a degree. (rvec, tvec, error px) or None."""
-    from ..geometry import levelling_rotation
+    from ..geometry import level_rays, levelling_rotation
 
     obj_xy = np.asarray(obj_xy, float)[:, :2]
     if len(obj_xy) < 2:
         return None
-    ideal = camera.undistort_points(np.asarray(img, float))
-    rays = np.column_stack([ideal, np.ones(len(ideal))]) @ np.linalg.inv(camera.matrix).T
+    lv = level_rays(camera.undistort_points(np.asarray(img, float)), camera.matrix, gravity_cam)
     turn = levelling_rotation(gravity_cam)
-    lv = rays @ turn.T
     if np.any(lv[:, 2] <= 0):
         return None
     q = lv[:, :2] / lv[:, 2:3]  # = (R p + t_xy) / height, in the level frame

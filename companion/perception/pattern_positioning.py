@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import levelling_rotation
+from ..geometry import level_rays
 
 LOW_ALTITUDE_MIN_BOXES = 4
 LOW_ALTITUDE_MAX_BOXES = 7
@@ -168,20 +168,14 @@ def level_boxes(boxes: list[Box], ideal_centres: np.ndarray, camera_matrix: np.n
     ideal_centres: the boxes' centres without lens distortion (N, 2); gravity_cam: the down
     direction in the camera frame. Each box keeps its diameter, scaled by how much the turn
     stretches the image at its centre."""
-    turn = levelling_rotation(gravity_cam)
-    k_inv = np.linalg.inv(camera_matrix)
-    f = camera_matrix[0, 0]
-
-    def level(uv):
-        r = turn @ (k_inv @ np.array([uv[0], uv[1], 1.0]))
-        return f * r[:2] / r[2]
-
-    out = []
-    for b, c_ideal in zip(boxes, ideal_centres):
-        h = b.diameter / 2
-        centre = level(c_ideal)
-        across = np.linalg.norm(level(c_ideal + [h, 0]) - level(c_ideal - [h, 0]))
-        down = np.linalg.norm(level(c_ideal + [0, h]) - level(c_ideal - [0, h]))
-        r = max(across, down) / 2
-        out.append(Box(centre[0] - r, centre[1] - r, centre[0] + r, centre[1] + r, b.score))
-    return out
+    if not boxes:
+        return []
+    c = np.asarray(ideal_centres, float).reshape(-1, 2)
+    h = np.array([b.diameter / 2 for b in boxes])[:, None]
+    ex, ey = np.array([1.0, 0.0]), np.array([0.0, 1.0])
+    # Each centre and the ends of its horizontal and vertical diameters, levelled at once.
+    pts = np.stack([c, c + h * ex, c - h * ex, c + h * ey, c - h * ey], axis=1).reshape(-1, 2)
+    r = level_rays(pts, camera_matrix, gravity_cam)
+    lv = (camera_matrix[0, 0] * r[:, :2] / r[:, 2:3]).reshape(-1, 5, 2)
+    radius = np.maximum(np.linalg.norm(lv[:, 1] - lv[:, 2], axis=1), np.linalg.norm(lv[:, 3] - lv[:, 4], axis=1)) / 2
+    return [Box(x - rr, y - rr, x + rr, y + rr, b.score) for b, (x, y), rr in zip(boxes, lv[:, 0], radius)]

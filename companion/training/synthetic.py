@@ -101,9 +101,9 @@ def _procedural_ground(rng: np.random.Generator, size: int) -> np.ndarray:
 
 def _photo_crop(rng: np.random.Generator, size: int) -> np.ndarray:
     photo = _photo(str(rng.choice(BACKGROUND_PHOTOS)))
-    scale = rng.uniform(0.5, 2.0) * size / min(photo.shape[:2])
-    img = cv2.resize(photo, None, fx=max(scale, size / min(photo.shape[:2])), fy=max(scale, size / min(photo.shape[:2])),
-                     interpolation=cv2.INTER_AREA)
+    fit = size / min(photo.shape[:2])  # the smallest scale that still covers the crop
+    scale = max(rng.uniform(0.5, 2.0) * fit, fit)
+    img = cv2.resize(photo, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     y = int(rng.integers(0, img.shape[0] - size + 1))
     x = int(rng.integers(0, img.shape[1] - size + 1))
     crop = img[y:y + size, x:x + size]
