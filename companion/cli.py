@@ -7,6 +7,7 @@
     companion bench | ranging | report DIR | reference        figures, and the configuration reference
     companion calibrate | make-board | make-pad               camera calibration, printable sheets
     companion make-dataset | train | eval                     the pattern-pad detector: data, training, metrics
+    companion observe --config C [--sim S]                    ground observer node: drones -> ADSB_VEHICLE
 """
 
 from __future__ import annotations
@@ -185,6 +186,67 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
                    f"({ap['max_setpoint_gap_s'] * 1000:.0f} ms counting {ap['host_stalls']} freezes of this machine by its host)")
     r = outcome.result
     sys.exit(0 if r is not None and (r.landed or _stopped_cleanly(r)) else 1)
+
+
+@main.command()
+@click.option("--config", "config_path", default="config/observer_sim.yaml", show_default=True,
+              type=click.Path(dir_okay=False), help="observer node YAML")
+@click.option("--set", "overrides", multiple=True, metavar="SECTION.FIELD=VALUE", help="override a setting")
+@click.option("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+@click.option("--sim", "scenario_name", default=None,
+              help="run the node in simulation over a scenario with a ground_node (e.g. observer_heights) and "
+                   "print the table of true vs measured heights")
+@click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True,
+              type=click.Path(dir_okay=False), help="with --sim: the mission that places the pad")
+@click.pass_context
+def observe(ctx: click.Context, config_path: str, overrides: tuple[str, ...], duration: float | None,
+            scenario_name: str | None, mission_path: str) -> None:
+    """Ground observer node: detect drones from the ground, track them, measure their height and
+    report them as ADSB_VEHICLE."""
+    _setup_logging(ctx.obj["log_level"])
+    from .config import load_observer
+
+    if scenario_name is not None:
+        from sitl.observer_study import format_height_table, observe_in_sim
+        from sitl.scenario import load_scenario
+
+        try:
+            scenario, scenario_path = load_scenario(scenario_name)
+            loaded = load_mission(mission_path, scenario.mission_overrides)
+            if scenario.ground_node is None:
+                raise CompanionError(f"scenario {scenario.name} ({scenario_path}) has no ground_node")
+        except CompanionError as exc:
+            _fail(exc)
+        click.echo(f"scenario {scenario.name}: {scenario.description}")
+        record = observe_in_sim(loaded, scenario, scenario_path, overrides=overrides)
+        click.echo(f"node: {record['frames']} frames processed, {len(record['reports'])} ADSB_VEHICLE reports sent")
+        click.echo(format_height_table(record["table"]))
+        return
+    from .observer.node import ObserverNode
+    from .sensors.frames import VideoCaptureSource
+
+    try:
+        node_cfg = load_observer(config_path, overrides)
+        node = ObserverNode(node_cfg)
+    except CompanionError as exc:
+        _fail(exc)
+    o = node_cfg.observer
+    click.echo(f"observer {o.name}: camera {o.source}, reports to {', '.join(o.output.urls)}")
+    frames = VideoCaptureSource(o.source)
+
+    async def go():
+        frames.start()
+        try:
+            await node.run(frames, stop_on_signals(), duration)
+        finally:
+            frames.stop()
+            node.close()
+
+    try:
+        asyncio.run(go())
+    except CompanionError as exc:
+        _fail(exc)
+    click.echo(f"{node.frames_processed} frames, {len(node.reports)} reports sent")
 
 
 def _frame_source(camera_spec: str, loaded, connect_url: str, render_url: str | None, render_scenario: str | None):
@@ -499,25 +561,38 @@ def replay(source, mission_path, out_dir, no_obstacles):
 
 
 @main.command("make-dataset")
+@click.option("--task", type=click.Choice(["pattern", "drone"]), default="pattern", show_default=True,
+              help="pattern: the landing pad's scenes; drone: multirotors against the sky (the ground observer)")
 @click.option("--split", type=click.Choice(["train", "test"]), default="train", show_default=True,
               help="train: the training conditions; test: the held-out set (another seed, harder conditions)")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="default: data/pattern_<split>")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="default: data/<task>_<split>")
 @click.option("--images", type=int, default=None, help="default: the experiment's count")
 @click.option("--seed", type=int, default=None, help="default: the split's seed")
-def make_dataset(split, out_dir, images, seed):
-    """Render synthetic pattern-pad scenes with COCO labels (copy-paste, seed 000 §3.1)."""
+def make_dataset(task, split, out_dir, images, seed):
+    """Render synthetic scenes with COCO labels: the pattern pad (copy-paste, seed 000 §3.1) or
+    drones against the sky (320 px windows of the ground camera's frame; test: whole 1280x960 frames)."""
+    import functools
     from pathlib import Path
 
-    from .training.experiment import EXPERIMENTS, TEST_DIR, TEST_IMAGES, TEST_SEED
-    from .training.synthetic import HARD_CONDITIONS, TRAIN_CONDITIONS, write_dataset
+    from .training import experiment as E
 
-    exp = EXPERIMENTS["ayolox"]
-    if split == "train":
-        defaults = (exp.data_dir, exp.train_images, exp.train_seed, TRAIN_CONDITIONS)
+    if task == "drone":
+        from .training import sky
+        from .training.drone_synthetic import write_dataset
+
+        exp = E.EXPERIMENTS[E.DRONE_EXPERIMENTS[0]]
+        train_set = (exp.data_dir, exp.train_images, exp.train_seed, functools.partial(write_dataset, conditions=sky.TRAIN))
+        test_set = (E.DRONE_TEST_DIR, E.DRONE_TEST_IMAGES, E.DRONE_TEST_SEED,
+                    functools.partial(write_dataset, conditions=sky.HARD, full_frame=True))
     else:
-        defaults = (TEST_DIR, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
-    out = Path(out_dir) if out_dir else defaults[0]
-    path = write_dataset(out, images or defaults[1], defaults[2] if seed is None else seed, defaults[3])
+        from .training.synthetic import HARD_CONDITIONS, TRAIN_CONDITIONS, write_dataset
+
+        exp = E.EXPERIMENTS["ayolox"]
+        train_set = (exp.data_dir, exp.train_images, exp.train_seed, functools.partial(write_dataset, conditions=TRAIN_CONDITIONS))
+        test_set = (E.TEST_DIR, E.TEST_IMAGES, E.TEST_SEED, functools.partial(write_dataset, conditions=HARD_CONDITIONS))
+    default_dir, default_images, default_seed, write = train_set if split == "train" else test_set
+    out = Path(out_dir) if out_dir else default_dir
+    path = write(out, images or default_images, default_seed if seed is None else seed)
     click.echo(f"wrote {path}")
 
 
@@ -526,7 +601,8 @@ def make_dataset(split, out_dir, images, seed):
 @click.option("--epochs", type=int, default=None, help="override the experiment's epochs (quick trials)")
 @click.option("--threads", type=int, default=None, help="torch threads (default: the experiment's)")
 def train(exp_name, epochs, threads):
-    """Train the pattern-pad detector on CPU and export ONNX (needs the `train` extra: torch)."""
+    """Train a detector on CPU and export ONNX (needs the `train` extra: torch): the pattern pad's
+    (ayolox, ablation-*) or the ground observer's drone detector (drone-silu, drone-relu, drone-ghost)."""
     import dataclasses
 
     from .training.experiment import EXPERIMENTS
@@ -549,14 +625,19 @@ def train(exp_name, epochs, threads):
 
 
 @main.command("eval")
+@click.option("--task", type=click.Choice(["pattern", "drone"]), default="pattern", show_default=True,
+              help="pattern: the pad detectors (seed 000 Tables 4-5); drone: the ground observer's detector variants "
+                   "and their INT8 models (seed 002 Table 3)")
 @click.option("--model", "models", multiple=True, type=click.Path(dir_okay=False),
-              help="ONNX model(s); default: the shipped A-YOLOX model and its no-CBAM baseline")
+              help="ONNX model(s); default: the task's shipped models (pattern: A-YOLOX and its no-CBAM baseline)")
 @click.option("--test-dir", type=click.Path(file_okay=False), default=None, help="COCO test set; default: data/pattern_test "
-              "(rendered first if missing)")
+              "or data/drone_test (rendered first if missing)")
 @click.option("--threads", default=2, show_default=True, help="onnxruntime intra-op threads")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the figures as JSON")
-def evaluate_models(models, test_dir, threads, json_out):
-    """COCO metrics of the pattern-pad detector(s) on the held-out synthetic test set, and latency."""
+@click.option("--score", type=float, default=0.3, show_default=True,
+              help="drone task: the operating score threshold for P, R and F1 (mAP uses the whole curve)")
+def evaluate_models(task, models, test_dir, threads, json_out, score):
+    """COCO metrics of the detector(s) on the held-out synthetic test set, and latency."""
     import dataclasses
     from pathlib import Path
 
@@ -564,28 +645,95 @@ def evaluate_models(models, test_dir, threads, json_out):
     from .training.experiment import EXPERIMENTS, TEST_DIR, TEST_IMAGES, TEST_SEED
     from .training.synthetic import HARD_CONDITIONS, write_dataset
 
-    test = Path(test_dir) if test_dir else TEST_DIR
+    if task == "drone":
+        rows = _evaluate_drone_models(models, test_dir, threads, score)
+    else:
+        test = Path(test_dir) if test_dir else TEST_DIR
+        if not (test / "annotations.json").is_file():
+            if test_dir:
+                click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
+                sys.exit(2)
+            write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
+        if models:
+            named = [(Path(m).stem, Path(m)) for m in models]
+            _require_files([p for _, p in named])
+        else:
+            pattern = [e for e in EXPERIMENTS.values() if e.task == "pattern"]
+            named = [(e.name, e.output) for e in pattern if e.output.is_file()]
+            for e in pattern:
+                if not e.output.is_file():
+                    click.echo(f"note: {e.output} not built yet (companion train --exp {e.name}); left out", err=True)
+            if not named:
+                click.echo("error: no pad model built", err=True)
+                sys.exit(2)
+        rows = [evaluate(n, p, test, threads=threads) for n, p in named]
+        click.echo(f"test set: {test} (held-out seed, harder conditions); latency: median per 640x480 frame, {threads} threads")
+        click.echo(format_table(rows))
+    if json_out:
+        Path(json_out).write_text(json.dumps([dataclasses.asdict(r) for r in rows], indent=1, default=str))
+
+
+def _require_files(paths) -> None:
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        click.echo(f"error: model file not found: {', '.join(missing)}", err=True)
+        sys.exit(2)
+
+
+def _evaluate_drone_models(models, test_dir, threads, score):
+    """`companion eval --task drone`: seed 002 Table 3's layout, float variants and INT8 models."""
+    from pathlib import Path
+
+    from .training import experiment as E
+    from .training import sky
+    from .training.drone_synthetic import CLASSES, FRAME, write_dataset
+    from .training.evaluation import evaluate_drone, format_drone_table
+
+    test = Path(test_dir) if test_dir else E.DRONE_TEST_DIR
     if not (test / "annotations.json").is_file():
         if test_dir:
             click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
             sys.exit(2)
-        write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
+        write_dataset(test, E.DRONE_TEST_IMAGES, E.DRONE_TEST_SEED, sky.HARD, full_frame=True)
     if models:
         named = [(Path(m).stem, Path(m)) for m in models]
-        missing = [str(p) for _, p in named if not p.is_file()]
-        if missing:
-            click.echo(f"error: model file not found: {', '.join(missing)}", err=True)
-            sys.exit(2)
+        _require_files([p for _, p in named])
     else:
-        named = [(e.name, e.output) for e in EXPERIMENTS.values() if e.output.is_file()]
-        for e in EXPERIMENTS.values():
+        named = []
+        for e in (E.EXPERIMENTS[n] for n in E.DRONE_EXPERIMENTS):
             if not e.output.is_file():
                 click.echo(f"note: {e.output} not built yet (companion train --exp {e.name}); left out", err=True)
+                continue
+            named.append((e.name, e.output))
+            if e.quantized and e.quantized.is_file():
+                named.append((f"{e.name}-int8", e.quantized))
         if not named:
-            click.echo("error: no pad model built", err=True)
+            click.echo("error: no drone model built (companion train --exp drone-ghost)", err=True)
             sys.exit(2)
-    rows = [evaluate(n, p, test, threads=threads) for n, p in named]
-    click.echo(f"test set: {test} (held-out seed, harder conditions); latency: median per 640x480 frame, {threads} threads")
-    click.echo(format_table(rows))
-    if json_out:
-        Path(json_out).write_text(json.dumps([dataclasses.asdict(r) for r in rows], indent=1))
+    rows = [evaluate_drone(n, p, test, E.DRONE_INPUT, FRAME, CLASSES, threads, score=score) for n, p in named]
+    click.echo(f"test set: {test} ({len(json.loads((test / 'annotations.json').read_text())['images'])} held-out "
+               f"{FRAME[0]}x{FRAME[1]} frames, seed {E.DRONE_TEST_SEED}, harder sky: sky.HARD)")
+    click.echo(format_drone_table(rows, FRAME, E.DRONE_INPUT, threads, score))
+    return rows
+
+
+@main.command()
+@click.option("--exp", "exp_names", multiple=True, help="experiment(s) to quantize; default: the drone detector's three")
+def quantize(exp_names):
+    """INT8 (QDQ, per-channel, static; onnxruntime) of trained detector(s), for the edge."""
+    from .training import experiment as E
+    from .training.quantize import quantize as run_quantize
+
+    names = exp_names or E.DRONE_EXPERIMENTS
+    unknown = [n for n in names if n not in E.EXPERIMENTS or E.EXPERIMENTS[n].quantized is None]
+    if unknown:
+        click.echo(f"error: no INT8 model for {', '.join(unknown)} (known: {', '.join(E.DRONE_EXPERIMENTS)})", err=True)
+        sys.exit(2)
+    for n in names:
+        exp = E.EXPERIMENTS[n]
+        try:
+            record = run_quantize(exp, f"companion quantize --exp {n}")
+        except FileNotFoundError as exc:
+            click.echo(f"error: {exc}", err=True)
+            sys.exit(2)
+        click.echo(f"wrote {exp.quantized} ({record['seconds']} s; {len(record['float_nodes'])} nodes left in float)")

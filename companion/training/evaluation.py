@@ -44,10 +44,11 @@ class EvalRow:
         return 1000.0 / self.latency_ms if self.latency_ms > 0 else float("inf")
 
 
-def coco_detections(model: Path, test_dir: Path, input_size: int, threads: int, progress: bool = True) -> list[dict]:
+def coco_detections(model: Path, test_dir: Path, input_size: int, threads: int, progress: bool = True,
+                    classes: tuple[str, ...] = CLASSES) -> list[dict]:
     from tqdm import tqdm
 
-    det = OnnxDetector(model, list(CLASSES), "yolox", threads, EVAL_SCORE_THRESHOLD, iou_threshold=0.6, input_size=input_size)
+    det = OnnxDetector(model, list(classes), "yolox", threads, EVAL_SCORE_THRESHOLD, iou_threshold=0.6, input_size=input_size)
     coco = json.loads((test_dir / "annotations.json").read_text())
     results = []
     for im in tqdm(coco["images"], desc=f"evaluating {model.name}", unit="img", disable=not progress):
@@ -61,7 +62,7 @@ def coco_detections(model: Path, test_dir: Path, input_size: int, threads: int, 
     return results
 
 
-def coco_metrics(test_dir: Path, results: list[dict]) -> tuple[np.ndarray, dict[str, float]]:
+def coco_metrics(test_dir: Path, results: list[dict], classes: tuple[str, ...] = CLASSES) -> tuple[np.ndarray, dict[str, float]]:
     """COCOeval's 12 summary numbers, and AP50 per class."""
     from pycocotools.coco import COCO
     from pycocotools.cocoeval import COCOeval
@@ -70,25 +71,26 @@ def coco_metrics(test_dir: Path, results: list[dict]) -> tuple[np.ndarray, dict[
         gt = COCO(str(test_dir / "annotations.json"))
         dt = gt.loadRes(results) if results else None
         if dt is None:
-            return np.zeros(12), {c: 0.0 for c in CLASSES}
+            return np.zeros(12), {c: 0.0 for c in classes}
         ev = COCOeval(gt, dt, "bbox")
         ev.evaluate()
         ev.accumulate()
         ev.summarize()
     per_class = {}
     precision = ev.eval["precision"]  # [iou, recall, class, area, maxdets]
-    for k, name in enumerate(CLASSES):
+    for k, name in enumerate(classes):
         p = precision[0, :, k, 0, -1]
         p = p[p > -1]
         per_class[name] = float(p.mean()) if p.size else 0.0
     return np.asarray(ev.stats), per_class
 
 
-def latency_ms(model: Path, input_size: int, threads: int, runs: int = 5, frames: int = 20) -> float:
-    """Median over `runs` of the mean time per detection on a 640x480 frame."""
-    det = OnnxDetector(model, list(CLASSES), "yolox", threads, 0.3, input_size=input_size)
+def latency_ms(model: Path, input_size: int, threads: int, runs: int = 5, frames: int = 20,
+               frame_size: tuple[int, int] = LATENCY_FRAME, classes: tuple[str, ...] = CLASSES) -> float:
+    """Median over `runs` of the mean time per detection on a frame of frame_size (w, h; 640x480)."""
+    det = OnnxDetector(model, list(classes), "yolox", threads, 0.3, input_size=input_size)
     rng = np.random.default_rng(0)
-    frame = rng.integers(0, 256, (LATENCY_FRAME[1], LATENCY_FRAME[0], 3), dtype=np.uint8)
+    frame = rng.integers(0, 256, (frame_size[1], frame_size[0], 3), dtype=np.uint8)
     det.detect(frame)  # warm-up
     means = []
     for _ in range(runs):
@@ -123,4 +125,117 @@ def format_table(rows: list[EvalRow]) -> str:
         lines.append(f"{r.name:<16} {params:>8} {gflops:>7} {pct(r.ap50)} {pct(r.ap75)} {pct(r.map)} {pct(r.ap_small)} "
                      f"{pct(r.ap_medium)} {pct(r.ap_large)} {100 * r.per_class_ap50['pad']:8.1f} "
                      f"{100 * r.per_class_ap50['marker']:8.1f} {r.latency_ms:8.1f} {r.fps:6.0f}")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the drone detector (seed 002 Table 3)
+
+OPERATING_SCORE = 0.3  # P, R and F1 are counted at this score, matching at IoU 0.5
+MATCH_IOU = 0.5
+
+
+@dataclass(frozen=True)
+class DroneRow:
+    name: str
+    parameters: int | None
+    gflops: float | None
+    gflops_input: int | None
+    precision: float
+    recall: float
+    f1: float
+    map50: float
+    map: float
+    latency_ms: float
+    size_kb: float
+
+    @property
+    def fps(self) -> float:
+        return 1000.0 / self.latency_ms if self.latency_ms > 0 else float("inf")
+
+
+def _iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """IoU of xywh boxes, [len(a), len(b)]; and, for b the crowd boxes, a's share inside b."""
+    ax1, ay1, bx1, by1 = a[:, None, 0], a[:, None, 1], b[None, :, 0], b[None, :, 1]
+    iw = np.clip(np.minimum(ax1 + a[:, None, 2], bx1 + b[None, :, 2]) - np.maximum(ax1, bx1), 0, None)
+    ih = np.clip(np.minimum(ay1 + a[:, None, 3], by1 + b[None, :, 3]) - np.maximum(ay1, by1), 0, None)
+    inter = iw * ih
+    return inter / (a[:, None, 2] * a[:, None, 3] + b[None, :, 2] * b[None, :, 3] - inter + 1e-9)
+
+
+def precision_recall(test_dir: Path, results: list[dict], score: float = OPERATING_SCORE,
+                     iou: float = MATCH_IOU) -> tuple[float, float, float]:
+    """P, R and F1 of the detections scoring at least `score`: greedy matching by score at IoU
+    >= iou to the labelled boxes; a detection on a crowd (ignore) region counts neither way."""
+    coco = json.loads((Path(test_dir) / "annotations.json").read_text())
+    gt: dict[int, list] = {im["id"]: [] for im in coco["images"]}
+    for a in coco["annotations"]:
+        gt[a["image_id"]].append((a["bbox"], a["iscrowd"]))
+    dets: dict[int, list] = {i: [] for i in gt}
+    for r in results:
+        if r["score"] >= score:
+            dets[r["image_id"]].append(r)
+    tp = fp = fn = 0
+    for image_id, labels in gt.items():
+        boxes = np.array([b for b, c in labels if not c], float).reshape(-1, 4)
+        crowd = np.array([b for b, c in labels if c], float).reshape(-1, 4)
+        found = sorted(dets[image_id], key=lambda r: -r["score"])
+        taken = np.zeros(len(boxes), bool)
+        for r in found:
+            d = np.array([r["bbox"]], float)
+            if len(boxes):
+                ious = _iou_matrix(d, boxes)[0]
+                ious[taken] = -1
+                j = int(np.argmax(ious))
+                if ious[j] >= iou:
+                    taken[j] = True
+                    tp += 1
+                    continue
+            if len(crowd):
+                x1 = np.maximum(d[0, 0], crowd[:, 0])
+                y1 = np.maximum(d[0, 1], crowd[:, 1])
+                x2 = np.minimum(d[0, 0] + d[0, 2], crowd[:, 0] + crowd[:, 2])
+                y2 = np.minimum(d[0, 1] + d[0, 3], crowd[:, 1] + crowd[:, 3])
+                inside = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None) / max(d[0, 2] * d[0, 3], 1e-9)
+                if inside.max() >= iou:
+                    continue
+            fp += 1
+        fn += int((~taken).sum())
+    p = tp / (tp + fp) if tp + fp else 0.0
+    r = tp / (tp + fn) if tp + fn else 0.0
+    return p, r, (2 * p * r / (p + r) if p + r else 0.0)
+
+
+def evaluate_drone(name: str, model: Path, test_dir: Path, input_size: int, frame_size: tuple[int, int],
+                   classes: tuple[str, ...], threads: int = 2, progress: bool = True,
+                   meta: Path | None = None, score: float = OPERATING_SCORE) -> DroneRow:
+    """One row of the Table 3 layout: size and cost (from the model's .json record, or meta's),
+    P / R / F1 at `score`, pycocotools mAP50 and mAP50:95, latency per frame."""
+    model = Path(model)
+    results = coco_detections(model, test_dir, input_size, threads, progress, classes)
+    stats, _ = coco_metrics(test_dir, results, classes)
+    p, r, f1 = precision_recall(test_dir, results, score)
+    record = Path(meta) if meta else model.with_suffix(".json")
+    info = json.loads(record.read_text()) if record.is_file() else {}
+    return DroneRow(name, info.get("parameters"), info.get("gflops"), info.get("gflops_input"), p, r, f1,
+                    float(stats[1]), float(stats[0]),
+                    latency_ms(model, input_size, threads, runs=5, frames=5, frame_size=frame_size, classes=classes),
+                    model.stat().st_size / 1024)
+
+
+def format_drone_table(rows: list[DroneRow], frame_size: tuple[int, int], input_size: int, threads: int,
+                       score: float = OPERATING_SCORE) -> str:
+    """Seed 002 Table 3's layout: model, Para (M), GFLOPs, P, R, F1, mAP50, mAP50:95 (%), then
+    this CPU's latency per frame and FPS (the paper's FPS is its RK3588S NPU's)."""
+    head = (f"{'model':<22} {'Para (M)':>8} {'GFLOPs':>7} {'P (%)':>6} {'R (%)':>6} {'F1 (%)':>6} {'mAP50':>6}"
+            f" {'mAP50:95':>8} {'ms/frame':>8} {'FPS':>5} {'size':>7}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        params = f"{r.parameters / 1e6:.3f}" if r.parameters else "?"
+        gflops = f"{r.gflops:.2f}" if r.gflops else "?"
+        lines.append(f"{r.name:<22} {params:>8} {gflops:>7} {100 * r.precision:6.1f} {100 * r.recall:6.1f} {100 * r.f1:6.2f}"
+                     f" {100 * r.map50:6.1f} {100 * r.map:8.1f} {r.latency_ms:8.1f} {r.fps:5.1f} {r.size_kb:5.0f}kB")
+    lines.append(f"GFLOPs at a {input_size}x{input_size} input (the float network; the INT8 model runs the same graph "
+                 f"in 8 bits); P, R, F1 at score >= {score}, IoU {MATCH_IOU}; mAP from pycocotools; latency: "
+                 f"median per {frame_size[0]}x{frame_size[1]} frame letterboxed to {input_size}, onnxruntime CPU, "
+                 f"{threads} threads, this machine")
     return "\n".join(lines)

@@ -11,12 +11,23 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 PAD_MODEL_DIR = REPO / "models" / "pad"
+DRONE_MODEL_DIR = REPO / "models" / "drone"
 
 
 @dataclass(frozen=True)
 class Experiment:
     name: str
     attention: bool = True  # CBAM in the backbone (off: the Table 4 baseline)
+    task: str = "pattern"  # pattern: the landing pad (synthetic); drone: multirotors against the sky (drone_synthetic)
+    classes: tuple[str, ...] = ("pad", "marker")
+    variant: str = "silu"  # network.VARIANTS: silu, relu, ghost (seed 002 Table 3)
+    widths: tuple[int, ...] = (16, 24, 48, 80, 112)  # backbone stages
+    neck_width: int = 48
+    flops_size: int = 320  # the input size GFLOPs are counted at
+    label_min_px: float = 6.0  # smaller labels are ignore regions
+    ignore_min_px: float = 3.0  # smaller still: dropped
+    label_min_visible: float = 0.6  # less of it inside the window: an ignore region
+    mosaic_scale: float = 0.5  # the 2x2 mosaic canvas is scaled by this (times the scale jitter)
     input_size: int = 320  # the exported model's input
     train_size: int = 256  # training windows, cut from the 320 px scenes at their own pixel scale
     epochs: int = 15
@@ -35,6 +46,19 @@ class Experiment:
     threads: int = 2
     data_dir: Path = REPO / "data" / "pattern_train"
     output: Path = field(default=PAD_MODEL_DIR / "pattern-ayolox.onnx")
+    quantized: Path | None = None  # the INT8 model (`companion quantize`), if the experiment has one
+    calibration_images: int = 100
+
+
+def write_training_set(exp: Experiment, progress: bool = True) -> Path:
+    """The experiment's training scenes (seeded), rendered by its task's renderer."""
+    if exp.task == "drone":
+        from .drone_synthetic import write_dataset as write_drones
+
+        return write_drones(exp.data_dir, exp.train_images, exp.train_seed, progress=progress)
+    from .synthetic import write_dataset
+
+    return write_dataset(exp.data_dir, exp.train_images, exp.train_seed, progress=progress)
 
 
 # The held-out test set: another seed and the harder conditions (see synthetic.HARD_CONDITIONS).
@@ -51,3 +75,26 @@ EXPERIMENTS = {
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),
 }
+
+
+# The ground observer's drone detector (seed 002 Table 3): the three variants with one recipe,
+# so that the comparison is controlled. Trained on 320 px windows of the 1280x960 frame (the
+# same pixel scale), run on whole frames letterboxed to 1280: GFLOPs are counted at 1280.
+DRONE_TEST_IMAGES = 600
+DRONE_TEST_SEED = 12
+DRONE_TEST_DIR = REPO / "data" / "drone_test"
+DRONE_INPUT = 1280
+
+
+def _drone(variant: str) -> Experiment:
+    out = DRONE_MODEL_DIR / f"drone-{variant}.onnx"
+    return Experiment(f"drone-{variant}", attention=False, task="drone", classes=("drone",), variant=variant,
+                      widths=(8, 16, 24, 40, 64), neck_width=24, flops_size=DRONE_INPUT, label_min_px=4.0,
+                      ignore_min_px=2.0, mosaic_scale=1.0, scale_range=(0.75, 1.33), epochs=5, batch_size=32,
+                      no_mosaic_last_epochs=1, learning_rate=4e-3, train_images=6000, train_seed=11, seed=0,
+                      data_dir=REPO / "data" / "drone_train", output=out,
+                      quantized=out.with_name(f"drone-{variant}-int8.onnx"))
+
+
+EXPERIMENTS.update({e.name: e for e in (_drone("silu"), _drone("relu"), _drone("ghost"))})
+DRONE_EXPERIMENTS = ("drone-silu", "drone-relu", "drone-ghost")

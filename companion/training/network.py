@@ -10,26 +10,66 @@ reads it. Needs torch (the `train` extra).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 
 STRIDES = (8, 16, 32)
+ACTIVATIONS = {"silu": nn.SiLU, "relu": nn.ReLU}
 
 
 class ConvBnAct(nn.Sequential):
-    def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, groups: int = 1):
-        super().__init__(nn.Conv2d(c_in, c_out, k, s, k // 2, groups=groups, bias=False), nn.BatchNorm2d(c_out), nn.SiLU(inplace=True))
+    def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, groups: int = 1, act: str = "silu"):
+        super().__init__(nn.Conv2d(c_in, c_out, k, s, k // 2, groups=groups, bias=False), nn.BatchNorm2d(c_out),
+                         ACTIVATIONS[act](inplace=True))
+
+
+class GhostConv(nn.Module):
+    """GhostNet's module (seed 002 §3.1.3, as ultralytics builds it): a primary convolution
+    gives half the output channels, a cheap depthwise 5x5 convolution of those gives the other
+    half ("ghost" features), concatenated. Same in/out channels and stride as the conv it replaces."""
+
+    def __init__(self, c_in: int, c_out: int, k: int = 1, s: int = 1, act: str = "silu"):
+        super().__init__()
+        h = c_out // 2
+        self.primary = ConvBnAct(c_in, h, k, s, act=act)
+        self.cheap = ConvBnAct(h, c_out - h, 5, 1, groups=h, act=act)
+
+    def forward(self, x):
+        y = self.primary(x)
+        return torch.cat([y, self.cheap(y)], 1)
+
+
+@dataclass(frozen=True)
+class Layers:
+    """Which convolution and activation the network is built of (seed 002 Table 3's variants):
+    silu (standard convolutions, SiLU: the baseline), relu (the same with ReLU: the NPU-friendly
+    one), ghost (GhostConv in place of every standard convolution, SiLU). Depthwise convolutions
+    stay depthwise; the 1x1 prediction layers stay plain."""
+
+    act: str = "silu"
+    ghost: bool = False
+
+    def conv(self, c_in: int, c_out: int, k: int = 1, s: int = 1, groups: int = 1) -> nn.Module:
+        if self.ghost and groups == 1:
+            return GhostConv(c_in, c_out, k, s, self.act)
+        return ConvBnAct(c_in, c_out, k, s, groups, self.act)
+
+
+VARIANTS = {"silu": Layers("silu"), "relu": Layers("relu"), "ghost": Layers("silu", ghost=True)}
+STANDARD = VARIANTS["silu"]
 
 
 class DepthwiseSeparable(nn.Sequential):
-    def __init__(self, c_in: int, c_out: int, k: int = 3, s: int = 1):
-        super().__init__(ConvBnAct(c_in, c_in, k, s, groups=c_in), ConvBnAct(c_in, c_out, 1))
+    def __init__(self, c_in: int, c_out: int, k: int = 3, s: int = 1, layers: Layers = STANDARD):
+        super().__init__(ConvBnAct(c_in, c_in, k, s, groups=c_in, act=layers.act), layers.conv(c_in, c_out, 1))
 
 
 class Bottleneck(nn.Module):
-    def __init__(self, c: int):
+    def __init__(self, c: int, layers: Layers = STANDARD):
         super().__init__()
-        self.conv = nn.Sequential(ConvBnAct(c, c, 1), ConvBnAct(c, c, 3))
+        self.conv = nn.Sequential(layers.conv(c, c, 1), layers.conv(c, c, 3))
 
     def forward(self, x):
         return x + self.conv(x)
@@ -38,24 +78,24 @@ class Bottleneck(nn.Module):
 class CSPBlock(nn.Module):
     """Cross-stage partial block: half the channels go through the bottlenecks."""
 
-    def __init__(self, c_in: int, c_out: int, n: int = 1):
+    def __init__(self, c_in: int, c_out: int, n: int = 1, layers: Layers = STANDARD):
         super().__init__()
         h = c_out // 2
-        self.a = ConvBnAct(c_in, h)
-        self.b = ConvBnAct(c_in, h)
-        self.m = nn.Sequential(*(Bottleneck(h) for _ in range(n)))
-        self.out = ConvBnAct(2 * h, c_out)
+        self.a = layers.conv(c_in, h)
+        self.b = layers.conv(c_in, h)
+        self.m = nn.Sequential(*(Bottleneck(h, layers) for _ in range(n)))
+        self.out = layers.conv(2 * h, c_out)
 
     def forward(self, x):
         return self.out(torch.cat([self.m(self.a(x)), self.b(x)], 1))
 
 
 class SPPF(nn.Module):
-    def __init__(self, c: int):
+    def __init__(self, c: int, layers: Layers = STANDARD):
         super().__init__()
-        self.reduce = ConvBnAct(c, c // 2)
+        self.reduce = layers.conv(c, c // 2)
         self.pool = nn.MaxPool2d(5, 1, 2)
-        self.out = ConvBnAct(2 * c, c)
+        self.out = layers.conv(2 * c, c)
 
     def forward(self, x):
         x = self.reduce(x)
@@ -81,14 +121,14 @@ class CBAM(nn.Module):
 
 
 class Backbone(nn.Module):
-    def __init__(self, attention: bool, widths=(16, 24, 48, 80, 112)):
+    def __init__(self, attention: bool, widths=(16, 24, 48, 80, 112), layers: Layers = STANDARD):
         super().__init__()
-        w = widths
-        self.stem = ConvBnAct(3, w[0], 3, 2)
-        self.dark2 = ConvBnAct(w[0], w[1], 3, 2)
-        self.dark3 = nn.Sequential(ConvBnAct(w[1], w[2], 3, 2), CSPBlock(w[2], w[2], 1))
-        self.dark4 = nn.Sequential(ConvBnAct(w[2], w[3], 3, 2), CSPBlock(w[3], w[3], 1))
-        self.dark5 = nn.Sequential(ConvBnAct(w[3], w[4], 3, 2), SPPF(w[4]), CSPBlock(w[4], w[4], 1))
+        w, c = widths, layers.conv
+        self.stem = c(3, w[0], 3, 2)
+        self.dark2 = c(w[0], w[1], 3, 2)
+        self.dark3 = nn.Sequential(c(w[1], w[2], 3, 2), CSPBlock(w[2], w[2], 1, layers))
+        self.dark4 = nn.Sequential(c(w[2], w[3], 3, 2), CSPBlock(w[3], w[3], 1, layers))
+        self.dark5 = nn.Sequential(c(w[3], w[4], 3, 2), SPPF(w[4], layers), CSPBlock(w[4], w[4], 1, layers))
         make = (lambda c: CBAM(c)) if attention else (lambda c: nn.Identity())
         self.att3, self.att4, self.att5 = make(w[2]), make(w[3]), make(w[4])
         self.out_channels = (w[2], w[3], w[4])
@@ -101,16 +141,17 @@ class Backbone(nn.Module):
 
 
 class PAFPN(nn.Module):
-    def __init__(self, c3: int, c4: int, c5: int, width: int = 48):
+    def __init__(self, c3: int, c4: int, c5: int, width: int = 48, layers: Layers = STANDARD):
         super().__init__()
-        self.lat5 = ConvBnAct(c5, width)
-        self.top4 = CSPBlock(width + c4, width)
-        self.lat4 = ConvBnAct(width, width)
-        self.top3 = CSPBlock(width + c3, width)
-        self.down3 = ConvBnAct(width, width, 3, 2)
-        self.bottom4 = CSPBlock(2 * width, width)
-        self.down4 = ConvBnAct(width, width, 3, 2)
-        self.bottom5 = CSPBlock(2 * width, width)
+        c = layers.conv
+        self.lat5 = c(c5, width)
+        self.top4 = CSPBlock(width + c4, width, 1, layers)
+        self.lat4 = c(width, width)
+        self.top3 = CSPBlock(width + c3, width, 1, layers)
+        self.down3 = c(width, width, 3, 2)
+        self.bottom4 = CSPBlock(2 * width, width, 1, layers)
+        self.down4 = c(width, width, 3, 2)
+        self.bottom5 = CSPBlock(2 * width, width, 1, layers)
         self.up = nn.Upsample(scale_factor=2, mode="nearest")
 
     def forward(self, feats):
@@ -127,12 +168,16 @@ class DecoupledHead(nn.Module):
     """YOLOX's head: per level, a 1x1 stem, then a classification branch and a regression
     branch (box + objectness)."""
 
-    def __init__(self, classes: int, c_in: int = 48, width: int = 48):
+    def __init__(self, classes: int, c_in: int = 48, width: int = 48, layers: Layers = STANDARD):
         super().__init__()
         self.classes = classes
-        self.stems = nn.ModuleList(ConvBnAct(c_in, width) for _ in STRIDES)
-        self.cls_convs = nn.ModuleList(nn.Sequential(DepthwiseSeparable(width, width), DepthwiseSeparable(width, width)) for _ in STRIDES)
-        self.reg_convs = nn.ModuleList(nn.Sequential(DepthwiseSeparable(width, width), DepthwiseSeparable(width, width)) for _ in STRIDES)
+        self.stems = nn.ModuleList(layers.conv(c_in, width) for _ in STRIDES)
+
+        def branch():
+            return nn.Sequential(DepthwiseSeparable(width, width, layers=layers), DepthwiseSeparable(width, width, layers=layers))
+
+        self.cls_convs = nn.ModuleList(branch() for _ in STRIDES)
+        self.reg_convs = nn.ModuleList(branch() for _ in STRIDES)
         self.cls_preds = nn.ModuleList(nn.Conv2d(width, classes, 1) for _ in STRIDES)
         self.reg_preds = nn.ModuleList(nn.Conv2d(width, 4, 1) for _ in STRIDES)
         self.obj_preds = nn.ModuleList(nn.Conv2d(width, 1, 1) for _ in STRIDES)
@@ -153,11 +198,15 @@ class DecoupledHead(nn.Module):
 
 
 class PatternDetector(nn.Module):
-    def __init__(self, classes: int = 2, attention: bool = True):
+    """The detector of both tasks. Defaults: the pattern-pad model (CBAM on, standard
+    convolutions, SiLU); the drone detector is narrower, without CBAM, in one of the VARIANTS."""
+
+    def __init__(self, classes: int = 2, attention: bool = True, layers: Layers = STANDARD,
+                 widths: tuple[int, ...] = (16, 24, 48, 80, 112), neck_width: int = 48):
         super().__init__()
-        self.backbone = Backbone(attention)
-        self.neck = PAFPN(*self.backbone.out_channels)
-        self.head = DecoupledHead(classes)
+        self.backbone = Backbone(attention, widths, layers)
+        self.neck = PAFPN(*self.backbone.out_channels, width=neck_width, layers=layers)
+        self.head = DecoupledHead(classes, neck_width, neck_width, layers)
         self.export_mode = False
 
     def forward(self, bgr: torch.Tensor) -> torch.Tensor:
@@ -166,6 +215,9 @@ class PatternDetector(nn.Module):
         if self.export_mode:
             y = torch.cat([y[..., :4], torch.sigmoid(y[..., 4:])], -1)
         return y
+
+
+Detector = PatternDetector
 
 
 def grids(size: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -303,7 +303,9 @@ def _lighting(img: np.ndarray, rng: np.random.Generator, c: SceneConditions) -> 
     return np.clip(f, 0, 255).astype(np.uint8)
 
 
-def _degrade(img: np.ndarray, rng: np.random.Generator, c: SceneConditions) -> np.ndarray:
+def degrade(img: np.ndarray, rng: np.random.Generator, c) -> np.ndarray:
+    """Blur, motion blur, noise and JPEG artefacts. c: any conditions with max_blur_sigma,
+    motion_blur_probability, max_noise_sigma, jpeg_probability and min_jpeg_quality."""
     sigma = rng.uniform(0, c.max_blur_sigma)
     if sigma > 0.3:
         img = cv2.GaussianBlur(img, (0, 0), sigma)
@@ -344,7 +346,7 @@ def render_scene(rng: np.random.Generator, geometry: PatternPadGeometry = DEFAUL
         uv, _ = poses[0].project(np.zeros((1, 2)))
         occluded = _occluders(img, rng, np.clip(uv[0], 0, size - 1))
     labels = [lab for p in poses for lab in ring_labels(p, geometry, size, occluded)]
-    img = _degrade(_lighting(img, rng, conditions), rng, conditions)
+    img = degrade(_lighting(img, rng, conditions), rng, conditions)
     return img, labels
 
 
@@ -354,20 +356,28 @@ def render_scene(rng: np.random.Generator, geometry: PatternPadGeometry = DEFAUL
 def write_dataset(out_dir: Path, images: int, seed: int, conditions: SceneConditions = TRAIN_CONDITIONS,
                   size: int = IMAGE_SIZE, progress: bool = True) -> Path:
     """Render `images` scenes into out_dir/images/ and their labels into out_dir/annotations.json (COCO)."""
+    info = {"description": "companion pattern-pad synthetic scenes", "seed": seed,
+            "conditions": conditions.__dict__ | {"view_mix": list(conditions.view_mix)}}
+    return write_coco(out_dir, images, seed, lambda rng: render_scene(rng, conditions=conditions, size=size), CLASSES, info,
+                      progress)
+
+
+def write_coco(out_dir: Path, images: int, seed: int, render, classes: tuple[str, ...], info: dict,
+               progress: bool = True) -> Path:
+    """Render `images` scenes with render(rng) -> (BGR image, [Label]) from one seeded generator
+    into out_dir/images/ and their labels into out_dir/annotations.json (COCO)."""
     from tqdm import tqdm
 
     out_dir = Path(out_dir)
     (out_dir / "images").mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
-    coco = {"info": {"description": "companion pattern-pad synthetic scenes", "seed": seed,
-                     "conditions": conditions.__dict__ | {"view_mix": list(conditions.view_mix)}},
-            "images": [], "annotations": [],
-            "categories": [{"id": i + 1, "name": n} for i, n in enumerate(CLASSES)]}
+    coco = {"info": info, "images": [], "annotations": [],
+            "categories": [{"id": i + 1, "name": n} for i, n in enumerate(classes)]}
     for i in tqdm(range(images), desc=f"rendering {out_dir.name}", unit="img", disable=not progress):
-        img, labels = render_scene(rng, conditions=conditions, size=size)
+        img, labels = render(rng)
         name = f"{i:06d}.jpg"
         cv2.imwrite(str(out_dir / "images" / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
-        coco["images"].append({"id": i + 1, "file_name": name, "width": size, "height": size})
+        coco["images"].append({"id": i + 1, "file_name": name, "width": int(img.shape[1]), "height": int(img.shape[0])})
         for lab in labels:
             x, y, w, h = (round(float(v), 2) for v in lab.box)
             coco["annotations"].append({"id": len(coco["annotations"]) + 1, "image_id": i + 1, "category_id": lab.category + 1,

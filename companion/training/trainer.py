@@ -21,9 +21,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .experiment import Experiment
-from .network import PatternDetector, grids, parameter_count
-from .synthetic import CLASSES, IGNORE_MIN_PX, LABEL_MIN_PX, LABEL_MIN_VISIBLE, write_dataset
+from .experiment import Experiment, write_training_set
+from .network import VARIANTS, PatternDetector, grids, parameter_count
 
 log = logging.getLogger("companion.training")
 
@@ -89,7 +88,7 @@ class PatternDataset(torch.utils.data.Dataset):
                 lab[:, [1, 3]] += xi
                 lab[:, [2, 4]] += yi
                 labs.append(lab)
-            scale = rng.uniform(*self.exp.scale_range) * 0.5
+            scale = rng.uniform(*self.exp.scale_range) * self.exp.mosaic_scale
             centre = np.array([xc, yc])
             img, lab = canvas, np.concatenate(labs)
         else:
@@ -108,13 +107,13 @@ class PatternDataset(torch.utils.data.Dataset):
         shift = rng.uniform(-0.2, 0.2, 2) * s
         m = np.array([[scale, 0, o / 2 + shift[0] - scale * centre[0]], [0, scale, o / 2 + shift[1] - scale * centre[1]]])
         img = cv2.warpAffine(img, m, (o, o), flags=cv2.INTER_LINEAR, borderValue=(FILL, FILL, FILL))
-        lab = _affine_labels(lab, m, o)
+        lab = _affine_labels(lab, m, o, self.exp)
         img = _hsv_jitter(img, rng, self.exp.hsv_gains)
         x = torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32))
         return x, torch.from_numpy(lab)
 
 
-def _affine_labels(lab: np.ndarray, m: np.ndarray, s: int) -> np.ndarray:
+def _affine_labels(lab: np.ndarray, m: np.ndarray, s: int, exp: Experiment) -> np.ndarray:
     if not len(lab):
         return lab
     out = lab.copy()
@@ -124,8 +123,8 @@ def _affine_labels(lab: np.ndarray, m: np.ndarray, s: int) -> np.ndarray:
     diameter = np.maximum(out[:, 3] - out[:, 1], out[:, 4] - out[:, 2])
     out[:, 1:5] = np.clip(out[:, 1:5], 0, s)
     kept = (out[:, 3] - out[:, 1]) * (out[:, 4] - out[:, 2]) / np.maximum(full, 1e-6)
-    keep = (kept > 0.25) & (diameter >= IGNORE_MIN_PX) & (out[:, 3] - out[:, 1] > 1) & (out[:, 4] - out[:, 2] > 1)
-    out[:, 5] = np.maximum(out[:, 5], ((kept < LABEL_MIN_VISIBLE) | (diameter < LABEL_MIN_PX)).astype(np.float32))
+    keep = (kept > 0.25) & (diameter >= exp.ignore_min_px) & (out[:, 3] - out[:, 1] > 1) & (out[:, 4] - out[:, 2] > 1)
+    out[:, 5] = np.maximum(out[:, 5], ((kept < exp.label_min_visible) | (diameter < exp.label_min_px)).astype(np.float32))
     return out[keep]
 
 
@@ -285,12 +284,12 @@ def train(exp: Experiment, progress: bool = True) -> dict:
     torch.manual_seed(exp.seed)
     torch.set_num_threads(exp.threads)
     if not (exp.data_dir / "annotations.json").is_file():
-        write_dataset(exp.data_dir, exp.train_images, exp.train_seed, progress=progress)
+        write_training_set(exp, progress)
     data = PatternDataset(exp.data_dir, exp)
     loader = torch.utils.data.DataLoader(data, batch_size=exp.batch_size, shuffle=True, num_workers=1, collate_fn=collate,
                                          drop_last=True, generator=torch.Generator().manual_seed(exp.seed),
                                          persistent_workers=False)
-    model = PatternDetector(len(CLASSES), exp.attention)
+    model = build_model(exp)
     ema = ModelEMA(model, exp.ema_decay)
     opt = torch.optim.AdamW(_param_groups(model, exp.weight_decay), lr=exp.learning_rate)
     cells, strides = grids(exp.train_size)
@@ -312,7 +311,7 @@ def train(exp: Experiment, progress: bool = True) -> dict:
             for g in opt.param_groups:
                 g["lr"] = lr
             out = model(images)
-            loss, parts = detection_loss(out, targets, cells, strides, len(CLASSES))
+            loss, parts = detection_loss(out, targets, cells, strides, len(exp.classes))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -332,11 +331,23 @@ def train(exp: Experiment, progress: bool = True) -> dict:
     minutes = (time.perf_counter() - started) / 60
     export_onnx(ema.ema, exp)
     summary = {"experiment": {k: str(v) for k, v in asdict(exp).items()}, "parameters": parameter_count(model),
-               "gflops": round(gflops(ema.ema, exp.input_size), 3), "training_minutes": round(minutes, 1),
+               "gflops": round(gflops(ema.ema, exp.flops_size), 3), "gflops_input": exp.flops_size,
+               "training_minutes": round(minutes, 1),
                "history": history, "torch": torch.__version__}
     exp.output.with_suffix(".json").write_text(json.dumps(summary, indent=1))
     write_provenance(exp, summary)
     return summary
+
+
+def build_model(exp: Experiment) -> PatternDetector:
+    return PatternDetector(len(exp.classes), exp.attention, VARIANTS[exp.variant], exp.widths, exp.neck_width)
+
+
+DATA_SOURCES = {
+    "pattern": "scikit-image's sample photographs and procedural ground as backgrounds",
+    "drone": "procedural sky, clouds, sun glare and building and tree silhouettes (companion/training/sky.py), "
+             "multirotors projected through the ground camera's pinhole model",
+}
 
 
 def write_provenance(exp: Experiment, summary: dict) -> Path:
@@ -346,20 +357,23 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
 
     sha = hashlib.sha256(exp.output.read_bytes()).hexdigest()
     last = summary["history"][-1] if summary["history"] else {}
+    exported = time.strftime("%Y-%m-%d %H:%M", time.localtime(exp.output.stat().st_mtime))
     lines = [
         f"# Provenance: {exp.output.name}",
         "",
         f"Trained by this project, `companion train --exp {exp.name}` (torch {summary['torch']}, CPU,"
-        f" {exp.threads} threads, {platform.machine()}). Do not edit by hand; rerun the command.",
+        f" {exp.threads} threads, {platform.machine()}; exported {exported}). Do not edit by hand; rerun the command.",
         "",
-        f"- ONNX sha256 `{sha}`; {summary['parameters']} parameters, {summary['gflops']} GFLOPs at {exp.input_size} px.",
-        f"- Data: {exp.train_images} synthetic scenes rendered by `companion make-dataset --split train` (seed"
-        f" {exp.train_seed}; scikit-image's sample photographs and procedural ground as backgrounds; labels from the"
-        " rendering). Nothing downloaded.",
+        f"- ONNX sha256 `{sha}`; {summary['parameters']} parameters, {summary['gflops']} GFLOPs at {exp.flops_size} px.",
+        f"- Data: {exp.train_images} synthetic scenes rendered by `companion make-dataset"
+        f"{' --task drone' if exp.task != 'pattern' else ''} --split train` (seed {exp.train_seed};"
+        f" {DATA_SOURCES[exp.task]}; labels from the rendering). Nothing downloaded.",
         f"- Recipe: {exp.epochs} epochs, batch {exp.batch_size}, AdamW lr {exp.learning_rate} (cosine, warm-up"
         f" {exp.warmup_epochs} epoch), EMA {exp.ema_decay}, mosaic p {exp.mosaic_probability} (off for the last"
         f" {exp.no_mosaic_last_epochs} epochs), HSV jitter {exp.hsv_gains}, scale {exp.scale_range}, {exp.train_size} px"
         f" training windows, CBAM {'on' if exp.attention else 'off'}, seed {exp.seed}.",
+        *([(f"- Network: variant `{exp.variant}` (seed 002 Table 3), backbone widths {exp.widths}, neck/head width"
+            f" {exp.neck_width}, classes {exp.classes}.")] if exp.task != "pattern" else []),
         f"- Training time: {summary['training_minutes']} min; last epoch's mean loss {last.get('loss')}.",
         f"- Full record: `{exp.output.with_suffix('.json').name}` (per-epoch losses and times).",
         "- Licence: the project's (MIT); the weights derive from no third-party model.",
