@@ -287,6 +287,28 @@ class ObstacleDetectorConfig(Strict):
     """onnxruntime intra-op threads (capped at the cores this process may use)."""
 
 
+
+class TrafficConfig(Strict):
+    """Air traffic (ADSB_VEHICLE, e.g. from a ground observer node) as an obstacle for the safety hold."""
+
+    enabled: bool = False
+    """Listen for ADSB_VEHICLE reports and hold the descent while another aircraft is near the pad."""
+    url: str | None = None
+    """pymavlink URL to hear the reports on (e.g. udpin:0.0.0.0:14590, where the ground node or
+    mavlink-router sends them); default: beside a udpout:// MAVSDK URL (the traffic the autopilot streams: its ADS-B receiver's, or forwarded)."""
+    radius_m: PositiveFloat = 10.0
+    """An aircraft inside this horizontal distance of the pad centre ..."""
+    ceiling_m: PositiveFloat = 40.0
+    """... and below this height above the pad is inside the pad's cylinder."""
+    max_age_s: PositiveFloat = 3.0
+    """A report older than this no longer counts (the aircraft's track aged out at its source)."""
+    own_ship_gate_m: PositiveFloat = 4.0
+    """The one report within this distance of our own position is ourselves (a ground node sees the
+    landing vehicle too); its ICAO address is then ignored for as long as it stays near us."""
+    own_icao: Annotated[int, Field(ge=0, le=0xFFFFFF)] | None = None
+    """Our own ICAO address, where the vehicle carries a transponder."""
+
+
 class SafetyConfig(Strict):
     enabled: bool = True
     """Check the pad for obstacles and occlusion at all (off: the pad is assumed clear)."""
@@ -327,6 +349,8 @@ class SafetyConfig(Strict):
     instead (and says so)."""
     obstacles: ObstacleDetectorConfig = ObstacleDetectorConfig()
     """The obstacle detector."""
+    traffic: TrafficConfig = TrafficConfig()
+    """Aircraft near the pad (ADSB_VEHICLE reports), from a ground observer node or a transponder receiver."""
 
     @model_validator(mode="after")
     def _check_heights(self):
@@ -534,3 +558,117 @@ def load_mission(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) 
     vehicle = load_vehicle(_referenced(path, "vehicle", mission.vehicle))
     camera = load_camera(_referenced(path, "camera", mission.camera))
     return LoadedMission(path=path, mission=mission, vehicle=vehicle, camera=camera)
+
+
+# --------------------------------------------------------------------------- ground observer node
+
+
+class SurveyedPosition(Strict):
+    latitude_deg: Annotated[float, Field(ge=-90, le=90)]
+    """Where the node's camera is, surveyed (WGS84)."""
+    longitude_deg: Annotated[float, Field(ge=-180, le=180)]
+    """(WGS84)"""
+    altitude_amsl_m: float
+    """Height of the camera's optical centre above mean sea level, metres."""
+
+
+class CameraPointing(Strict):
+    """Which way the node's camera looks (the calibration gives the rest)."""
+
+    elevation_deg: Annotated[float, Field(ge=10, le=90)] = 90.0
+    """Angle of the optical axis above the horizon (90: straight up)."""
+    azimuth_deg: Annotated[float, Field(ge=-360, le=360)] = 0.0
+    """Compass direction the camera leans towards, and the one the image's bottom edge faces (with the
+    camera straight up: the direction of the image's bottom edge)."""
+    roll_deg: Annotated[float, Field(ge=-180, le=180)] = 0.0
+    """Rotation of the image about the optical axis, clockwise as seen from behind the camera."""
+
+
+class DroneDetectorConfig(Strict):
+    model: str = "../models/drone/drone-ghost.onnx"
+    """ONNX model (path relative to this file): the project's drone detector or your own export."""
+    format: Literal["yolox", "yolov8", "yolo11", "yolov5"] = "yolox"
+    """Output layout of the model (yolov8 / yolo11: ultralytics [1, 4 + classes, N])."""
+    labels: tuple[str, ...] = ("drone",)
+    """The model's class names, in its order."""
+    classes: tuple[str, ...] = ("drone",)
+    """Which of them are aircraft to track."""
+    input_size: Annotated[int, Field(ge=64, le=2048, multiple_of=32)] = 1280
+    """Network input (the whole frame is letterboxed to it): small drones far away need the full resolution."""
+    score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.4
+    """Detections below this score are dropped."""
+    threads: Annotated[int, Field(ge=1, le=16)] = 2
+    """onnxruntime intra-op threads (capped at the cores this process may use)."""
+    rate_hz: Annotated[float, Field(gt=0, le=60)] = 10.0
+    """Frames per second given to the detector (newer frames are taken, older ones dropped)."""
+
+
+class AirTrackingConfig(Strict):
+    confirm_detections: Annotated[int, Field(ge=1)] = 3
+    """Measurements that make a confirmed track (only confirmed tracks are published)."""
+    lost_after_s: PositiveFloat = 2.0
+    """A track not measured for this long is dropped (and no longer published)."""
+    max_speed_m_s: PositiveFloat = 30.0
+    """Process noise scale: the fastest manoeuvre the filter follows."""
+    range_sigma: Annotated[float, Field(gt=0, lt=1)] = 0.06
+    """Relative range error of one measurement (1 sigma), from the width measurement's pixel error."""
+
+
+class AdsbOutputConfig(Strict):
+    urls: tuple[str, ...] = ("udpout:127.0.0.1:14550",)
+    """pymavlink URLs the ADSB_VEHICLE reports go to (a ground station, the landing companion, a router)."""
+    system_id: Annotated[int, Field(ge=1, le=255)] = 42
+    """MAVLink system id of the node (not the vehicle's)."""
+    component_id: Annotated[int, Field(ge=1, le=255)] = 156
+    """MAVLink component id (156: MAV_COMP_ID_ADSB)."""
+    rate_hz: Annotated[float, Field(gt=0, le=20)] = 2.0
+    """Reports per second per confirmed track."""
+    icao_base: Annotated[int, Field(ge=0, le=0xFFFFFF)] = 0xF10000
+    """Synthetic ICAO addresses: base + track number (wrapping within 4096)."""
+    callsign_prefix: Annotated[str, Field(min_length=1, max_length=4)] = "OBS"
+    """Callsigns are this prefix and the track number, e.g. OBS0003."""
+
+
+class ObserverConfig(Strict):
+    """A ground observer node (`companion observe`): an upward camera that detects drones, tracks
+    them, measures their height from their known width and reports them as ADSB_VEHICLE."""
+
+    name: str = "observer"
+    """The node's name, for its log."""
+    camera: str = "camera_ground.yaml"
+    """Calibration file of the node's camera (relative to this file), as written by `companion calibrate`."""
+    source: str = "0"
+    """The camera: a device index, a video file or a stream URL (OpenCV VideoCapture)."""
+    position: SurveyedPosition
+    """Where the node's camera is."""
+    pointing: CameraPointing = CameraPointing()
+    """Which way it looks."""
+    drone_width_m: PositiveFloat = 0.56
+    """Rotor tip to rotor tip of the drones to measure (the known size behind the ranging)."""
+    detector: DroneDetectorConfig = DroneDetectorConfig()
+    """The drone detector."""
+    tracking: AirTrackingConfig = AirTrackingConfig()
+    """Tracks of the drones seen."""
+    output: AdsbOutputConfig = AdsbOutputConfig()
+    """Where the ADSB_VEHICLE reports go."""
+
+
+class LoadedObserver(BaseModel):
+    model_config = ConfigDict(frozen=True, arbitrary_types_allowed=True)
+    path: Path
+    observer: ObserverConfig
+    camera: CameraConfig
+    model_path: Path
+
+
+def load_observer(path: str | Path, overrides: list[str] | tuple[str, ...] = (), need_model: bool = True) -> LoadedObserver:
+    """need_model: False where another detector is supplied (the simulator's ground truth)."""
+    path = Path(path)
+    cfg = parse_model(ObserverConfig, apply_overrides(_read_yaml(path), list(overrides), path), path)
+    camera = load_camera(_referenced(path, "camera", cfg.camera))
+    model = _referenced(path, "detector.model", cfg.detector.model) if need_model else \
+        (path.parent / cfg.detector.model).resolve()
+    unknown = [c for c in cfg.detector.classes if c not in cfg.detector.labels]
+    if unknown:
+        raise ConfigError(path, "detector.classes", unknown[0], f"not one of the model's labels {list(cfg.detector.labels)}")
+    return LoadedObserver(path=path, observer=cfg, camera=camera, model_path=model)

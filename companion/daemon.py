@@ -6,6 +6,8 @@ import math
 import os
 from pathlib import Path
 
+import numpy as np
+
 from .camera import CameraModel
 from .config import LoadedMission
 from .errors import ConfigError
@@ -19,7 +21,10 @@ from .pipeline import ObstaclePerception, PerceptionPipeline
 from .safety.checker import AlwaysClear, SafetyChecker
 from .safety.monitor import PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
+from .safety.traffic import TrafficWatch
 from .sensors.frames import FrameSource
+from .vehicle.adsb import TrafficListener
+from .vehicle.landing_target import pymavlink_url
 
 OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
 
@@ -77,15 +82,19 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
     m = loaded.mission
     camera = CameraModel.from_config(loaded.camera)
     monitor = None
+    traffic = None
+    machine = None
     if safety is None and m.safety.enabled:
         detector = obstacle_detector if obstacle_detector is not None else make_obstacle_detector(loaded)
-        monitor = PadSafetyMonitor(m.safety, pad_geometry(loaded).size_m, lambda: pad_pose(pipeline, math.radians(m.pad.heading_deg)), detector is not None)
+        traffic = open_traffic(loaded, link)
+        monitor = PadSafetyMonitor(m.safety, pad_geometry(loaded).size_m, lambda: pad_pose(pipeline, math.radians(m.pad.heading_deg)),
+                                   detector is not None, traffic and TrafficWatch(m.safety.traffic, traffic, lambda: own_fix(link)),
+                                   lambda: getattr(machine, "pad_expected_ned", None))
         safety = monitor
     pipeline = PerceptionPipeline(frames, make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
                                   m.estimation, camera, link.rangefinder, recorder,
                                   PadSurfaceCheck(pad_geometry(loaded), camera) if monitor else None, monitor)
     watchers = []
-    machine = None
     if monitor is not None and detector is not None:
         # Obstacles matter from the descent on; flying to the pad, the detector idles.
         def active():
@@ -106,6 +115,29 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
         for w in watchers:
             await w.stop()
         await pipeline.stop()
+        if traffic is not None:
+            traffic.close()
+
+
+def open_traffic(loaded: LoadedMission, link) -> TrafficListener | None:
+    """The ADSB_VEHICLE listener of safety.traffic, open; None where traffic is off."""
+    cfg = loaded.mission.safety.traffic
+    if not cfg.enabled:
+        return None
+    url = cfg.url or pymavlink_url(link.url)
+    if url is None:
+        raise ConfigError(loaded.path, "safety.traffic.url", None, "needed unless the MAVSDK URL is udpout://",
+                          has_value=False)
+    return TrafficListener(url).open()
+
+
+def own_fix(link):
+    """((north, east, down), (lat, lon, alt AMSL)) of the vehicle now, from telemetry; None without a fix."""
+    t = link.telemetry
+    pos = np.asarray(t.position_ned, float)
+    if not np.all(np.isfinite(pos)) or not math.isfinite(t.latitude_deg):
+        return None
+    return pos, (t.latitude_deg, t.longitude_deg, t.absolute_altitude_m)
 
 
 def pad_pose(pipeline: PerceptionPipeline, configured_heading_rad: float = 0.0):

@@ -63,6 +63,18 @@ def level_rays(ideal_px: np.ndarray, camera_matrix: np.ndarray, down: np.ndarray
     return rays @ levelling_rotation(down).T
 
 
+def rot_ned_from_sky_camera(elevation_deg: float, azimuth_deg: float, roll_deg: float = 0.0) -> np.ndarray:
+    """Rotation taking camera-frame vectors into NED for a ground camera looking up: optical axis
+    at elevation_deg above the horizon towards azimuth_deg, image bottom edge facing that azimuth
+    (continuous through straight up), then rolled about the optical axis."""
+    el, az = math.radians(elevation_deg), math.radians(azimuth_deg)
+    z = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), -math.sin(el)])
+    y = np.array([math.sin(el) * math.cos(az), math.sin(el) * math.sin(az), math.cos(el)])
+    x = np.cross(y, z)
+    r = np.column_stack([x, y, z])
+    return r @ rot_z(math.radians(roll_deg))
+
+
 def wrap_pi(angle: float) -> float:
     """Angle wrapped into [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi

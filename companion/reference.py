@@ -15,7 +15,7 @@ from pydantic import BaseModel
 from pydantic.fields import FieldInfo
 from pydantic_core import PydanticUndefined
 
-from .config import CameraConfig, Mission, VehicleConfig
+from .config import CameraConfig, Mission, ObserverConfig, VehicleConfig
 
 HEADER = """# Configuration reference
 
@@ -31,6 +31,7 @@ CAMERA_EXAMPLE = {
     "distortion": [-0.06, 0.0, 0.0, 0.0, 0.0],
 }
 MISSION_REQUIRED = {"name": "example", "pad": {"latitude_deg": 47.397832, "longitude_deg": 8.545727}}
+OBSERVER_REQUIRED = {"position": {"latitude_deg": 47.397742, "longitude_deg": 8.545594, "altitude_amsl_m": 488.3}}
 
 
 def _text(info: FieldInfo) -> str:
@@ -141,8 +142,9 @@ def reference_markdown() -> str:
     mission = Mission.model_validate(MISSION_REQUIRED)
     vehicle = VehicleConfig()
     camera = CameraConfig.model_validate(CAMERA_EXAMPLE)
+    observer = ObserverConfig.model_validate(OBSERVER_REQUIRED)
     for title, model, instance in (("Mission file", Mission, mission), ("Vehicle file", VehicleConfig, vehicle),
-                                   ("Camera file", CameraConfig, camera)):
+                                   ("Camera file", CameraConfig, camera), ("Observer node file", ObserverConfig, observer)):
         out.append(f"## {title}")
         out.append("")
         if model.__doc__ and not model.__doc__.startswith(model.__name__ + "("):
@@ -161,5 +163,6 @@ def reference_markdown() -> str:
 def example_yaml(model: type[BaseModel]) -> str:
     """The commented example of one file type (as in the reference)."""
     instance = {Mission: lambda: Mission.model_validate(MISSION_REQUIRED), VehicleConfig: VehicleConfig,
-                CameraConfig: lambda: CameraConfig.model_validate(CAMERA_EXAMPLE)}[model]()
+                CameraConfig: lambda: CameraConfig.model_validate(CAMERA_EXAMPLE),
+                ObserverConfig: lambda: ObserverConfig.model_validate(OBSERVER_REQUIRED)}[model]()
     return "\n".join(_commented_yaml(model, instance.model_dump(mode="json"))) + "\n"

@@ -24,7 +24,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from companion.geometry import ned_to_geodetic, rot_ned_from_body  # noqa: E402
 
-from .obstacles import ObstacleWorld  # noqa: E402
+from .obstacles import IntruderWorld, ObstacleWorld  # noqa: E402
 from .physics import GpsErrorModel, Multicopter, VehicleTruth, WindModel  # noqa: E402
 from .scenario import Scenario  # noqa: E402
 
@@ -105,6 +105,7 @@ class FakeAutopilot:
         self.gps_err = self.gps.step(0.0)
         self.truth_out = truth_out
         self.obstacles = ObstacleWorld(scenario.obstacles, self.pad_ned0)
+        self.intruders = IntruderWorld(scenario.intruders, self.pad_ned0)
         self.precland_target: tuple[float, np.ndarray] | None = None
         self.precland_lost_since: float | None = None
         self.link_drop_started: dict[int, float] = {}
@@ -128,7 +129,7 @@ class FakeAutopilot:
             "scenario": scenario.name, "pad_ned": self.pad_ned0[:2].tolist(), "pad_velocity": self.pad_velocity[:2].tolist(), "pad_heading_rad": pad_heading_rad,
             "setpoints": [], "modes": [], "commands": [], "trajectory": [], "statustext": [],
             "events": [], "obstacles": [], "landing_targets": [], "routed": [], "obstacle_sizes": [list(o.size) for o in scenario.obstacles],
-            "obstacle_labels": [o.detector_label for o in scenario.obstacles], "touchdown": None, "companion_heartbeats": 0, "loop_stalls": [], "disarmed_t": None,
+            "obstacle_labels": [o.detector_label for o in scenario.obstacles], "intruders": [], "touchdown": None, "companion_heartbeats": 0, "loop_stalls": [], "disarmed_t": None,
         }
         self._log_mode(self.mode, "start")
 
@@ -545,7 +546,8 @@ class FakeAutopilot:
             obstacles = self.obstacles.state(now)
             with self.truth_out.get_lock():
                 self.truth_out[:] = [now, *s.pos, *s.vel, s.roll, s.pitch, s.yaw, float(s.on_ground), float(self.armed),
-                                     *self.pad_position(now)[:2], self.pad_heading, *obstacles.ravel()]
+                                     *self.pad_position(now)[:2], self.pad_heading, *obstacles.ravel(),
+                                     *self.intruders.state(now).ravel()]
         if now - self.last_traj >= TRAJECTORY_PERIOD_S:
             self.last_traj = now
             self.record["trajectory"].append(
@@ -553,6 +555,8 @@ class FakeAutopilot:
             )
             if self.sc.obstacles:
                 self.record["obstacles"].append((now, self.obstacles.state(now)[:len(self.sc.obstacles)].tolist()))
+            if self.sc.intruders:
+                self.record["intruders"].append((now, self.intruders.state(now)[:len(self.sc.intruders)].tolist()))
 
     # ------------------------------------------------------------------ main loop
 
@@ -582,6 +586,7 @@ class FakeAutopilot:
                 sim_t = now  # we fell behind (machine stalled): do not try to catch up forever
             self._pilot_actions()
             self.obstacles.step(now, -self.vehicle.s.pos[2], now - self.boot)
+            self.intruders.step(now, -self.vehicle.s.pos[2], now - self.boot)
             if not dropped:
                 self._send_due(now)
             self._publish_truth(now)

@@ -16,12 +16,13 @@ import numpy as np
 from companion.config import LoadedMission
 from companion.geometry import geodetic_to_ned
 
-from .obstacles import FIELDS_PER_OBSTACLE, MAX_OBSTACLES
+from .obstacles import FIELDS_PER_INTRUDER, FIELDS_PER_OBSTACLE, MAX_INTRUDERS, MAX_OBSTACLES
 from .record import FlightRecord
 from .scenario import Scenario
 
 VEHICLE_TRUTH_FIELDS = 15
-TRUTH_FIELDS = VEHICLE_TRUTH_FIELDS + MAX_OBSTACLES * FIELDS_PER_OBSTACLE
+OBSTACLE_TRUTH_FIELDS = MAX_OBSTACLES * FIELDS_PER_OBSTACLE
+TRUTH_FIELDS = VEHICLE_TRUTH_FIELDS + OBSTACLE_TRUTH_FIELDS + MAX_INTRUDERS * FIELDS_PER_INTRUDER
 START_TIMEOUT_S = 20.0
 
 
@@ -37,14 +38,17 @@ class TruthSample:
     armed: bool
     pad_ned: np.ndarray
     obstacles: np.ndarray  # (MAX_OBSTACLES, 4): active, north, east, heading
+    intruders: np.ndarray  # (MAX_INTRUDERS, 5): active, north, east, down, heading
 
 
 def read_truth(array) -> TruthSample:
     with array.get_lock():
         v = list(array[:])
-    obstacles = np.array(v[VEHICLE_TRUTH_FIELDS:]).reshape(MAX_OBSTACLES, FIELDS_PER_OBSTACLE)
+    k = VEHICLE_TRUTH_FIELDS + OBSTACLE_TRUTH_FIELDS
+    obstacles = np.array(v[VEHICLE_TRUTH_FIELDS:k]).reshape(MAX_OBSTACLES, FIELDS_PER_OBSTACLE)
+    intruders = np.array(v[k:]).reshape(MAX_INTRUDERS, FIELDS_PER_INTRUDER)
     return TruthSample(v[0], np.array(v[1:4]), np.array(v[4:7]), v[7], v[8], v[9], v[10] > 0.5, v[11] > 0.5,
-                       np.array([v[12], v[13], 0.0]), obstacles)
+                       np.array([v[12], v[13], 0.0]), obstacles, intruders)
 
 
 def _autopilot_main(scenario_json: str, pad_ned, pad_heading, start_ned, start_yaw, truth, pipe) -> None:

@@ -33,46 +33,115 @@ class ObstacleWorld:
 
     @staticmethod
     def _legs(o: SimObstacle) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
-        """(start time, end time, from, to) of each wait and walk, relative to the appearance."""
-        out, t = [], 0.0
-        pts = [np.array([w.north_m, w.east_m]) for w in o.path]
-        for i, w in enumerate(o.path):
-            if w.wait_s > 0:
-                out.append((t, t + w.wait_s, pts[i], pts[i]))
-                t += w.wait_s
-            if i + 1 < len(pts):
-                dur = float(np.linalg.norm(pts[i + 1] - pts[i])) / o.speed_m_s
-                out.append((t, t + dur, pts[i], pts[i + 1]))
-                t += dur
-        return out
+        return path_legs([np.array([w.north_m, w.east_m]) for w in o.path], [w.wait_s for w in o.path], o.speed_m_s)
 
     def step(self, t: float, height_m: float, since_start_s: float) -> None:
-        for i, o in enumerate(self.obstacles):
-            if self.started[i] is not None:
-                continue
-            low = o.appears_below_height_m is None or height_m < o.appears_below_height_m
-            late = o.appears_after_s is None or since_start_s >= o.appears_after_s
-            if low and late:
-                self.started[i] = t
+        start_when_due(self.obstacles, self.started, t, height_m, since_start_s)
 
     def state(self, t: float) -> np.ndarray:
         """(MAX_OBSTACLES, 4): active, north, east, heading (rad), in the simulator's NED frame."""
         out = np.zeros((MAX_OBSTACLES, FIELDS_PER_OBSTACLE))
         for i, o in enumerate(self.obstacles):
-            t0 = self.started[i]
-            if t0 is None:
-                continue
-            local = t - t0
-            legs = self.legs[i]
-            end = legs[-1][1] if legs else 0.0
-            if o.leaves and local > end:
-                continue
-            pos = np.array([o.path[-1].north_m, o.path[-1].east_m])
-            for a, b, p, q in legs:
-                if local <= b:
-                    pos = p + (q - p) * (0.0 if b <= a else (max(local, a) - a) / (b - a))
-                    break
-            out[i] = [1.0, *(self.pad_ne + pos), math.radians(o.heading_deg)]
+            pos = path_position(self.legs[i], self.started[i], t, o.leaves)
+            if pos is not None:
+                out[i] = [1.0, *(self.pad_ne + pos), math.radians(o.heading_deg)]
+        return out
+
+
+def _leg_time(length: float, speed: float, accel: float | None) -> float:
+    if accel is None:
+        return length / speed
+    if length <= speed * speed / accel:  # never reaches cruise speed: accelerate, then brake
+        return 2.0 * math.sqrt(length / accel)
+    return length / speed + speed / accel
+
+
+def leg_fraction(tau: float, duration: float, length: float, accel: float | None) -> float:
+    """How far along a leg (0..1) a mover is tau seconds into it: constant speed, or (with an
+    acceleration limit) speeding up and braking at its ends."""
+    if duration <= 0 or length <= 0:
+        return 1.0
+    tau = min(max(tau, 0.0), duration)
+    if accel is None:
+        return tau / duration
+    # length = accel * t_acc * (duration - t_acc): the time spent speeding up (and braking)
+    t_acc = 0.5 * (duration - math.sqrt(max(duration * duration - 4.0 * length / accel, 0.0)))
+    v = accel * t_acc
+    if tau < t_acc:
+        d = 0.5 * accel * tau * tau
+    elif tau <= duration - t_acc:
+        d = 0.5 * accel * t_acc * t_acc + v * (tau - t_acc)
+    else:
+        r = duration - tau
+        d = length - 0.5 * accel * r * r
+    return min(max(d / length, 0.0), 1.0)
+
+
+def path_legs(points: list[np.ndarray], waits: list[float], speed: float,
+              accel: float | None = None) -> list[tuple[float, float, np.ndarray, np.ndarray]]:
+    """(start time, end time, from, to) of each wait and straight leg, from the appearance."""
+    out, t = [], 0.0
+    for i, p in enumerate(points):
+        if waits[i] > 0:
+            out.append((t, t + waits[i], p, p))
+            t += waits[i]
+        if i + 1 < len(points):
+            dur = _leg_time(float(np.linalg.norm(points[i + 1] - p)), speed, accel)
+            out.append((t, t + dur, p, points[i + 1]))
+            t += dur
+    if not out:
+        out.append((0.0, 0.0, points[0], points[0]))
+    return out
+
+
+def path_position(legs, started: float | None, t: float, leaves: bool, accel: float | None = None) -> np.ndarray | None:
+    """Where a scripted mover is at t (None: not yet there, or gone)."""
+    if started is None:
+        return None
+    local = t - started
+    if leaves and local > legs[-1][1]:
+        return None
+    for a, b, p, q in legs:
+        if local <= b:
+            return p + (q - p) * leg_fraction(local - a, b - a, float(np.linalg.norm(q - p)), accel)
+    return legs[-1][3]
+
+
+def start_when_due(movers, started: list, t: float, height_m: float, since_start_s: float) -> None:
+    """Start each mover whose appearance condition (vehicle height, elapsed time) now holds."""
+    for i, o in enumerate(movers):
+        if started[i] is not None:
+            continue
+        low = o.appears_below_height_m is None or height_m < o.appears_below_height_m
+        late = o.appears_after_s is None or since_start_s >= o.appears_after_s
+        if low and late:
+            started[i] = t
+
+
+MAX_INTRUDERS = 4
+FIELDS_PER_INTRUDER = 5  # active, north, east, down, heading
+
+
+class IntruderWorld:
+    """Scripted flight of the other aircraft, relative to the pad's true centre and the ground."""
+
+    def __init__(self, intruders, pad_ne):
+        self.intruders = intruders
+        self.pad = np.array([*np.asarray(pad_ne, float)[:2], 0.0])
+        self.started: list[float | None] = [None] * len(intruders)
+        self.legs = [path_legs([np.array([w.north_m, w.east_m, -w.height_m]) for w in o.path], [w.wait_s for w in o.path],
+                               o.speed_m_s, o.accel_m_s2) for o in intruders]
+
+    def step(self, t: float, height_m: float, since_start_s: float) -> None:
+        start_when_due(self.intruders, self.started, t, height_m, since_start_s)
+
+    def state(self, t: float) -> np.ndarray:
+        """(MAX_INTRUDERS, 5): active, north, east, down, heading (rad), simulator NED."""
+        out = np.zeros((MAX_INTRUDERS, FIELDS_PER_INTRUDER))
+        for i, o in enumerate(self.intruders):
+            pos = path_position(self.legs[i], self.started[i], t, o.leaves, o.accel_m_s2)
+            if pos is not None:
+                out[i] = [1.0, *(self.pad + pos), math.radians(o.heading_deg)]
         return out
 
 

@@ -15,6 +15,7 @@ from companion.sensors.frames import VideoRecorder
 from companion.vehicle.mavsdk_link import MavsdkLink
 
 from .camera import GroundTruthObstacleDetector, SimulatedCamera
+from .ground_node import SimulatedGroundNode, free_udp_port
 from .harness import SimulatedVehicle
 from .host import FreezeWatch, pin, split_cores
 from .record import FlightRecord
@@ -29,6 +30,7 @@ class SimOutcome:
     result: LandingResult | None
     record: FlightRecord
     error: str | None = None
+    ground_node: dict | None = None  # the simulated observer node's record, where the scenario has one
 
     @property
     def landing_error_m(self) -> float | None:
@@ -51,7 +53,17 @@ class SimOutcome:
             "safety": r.safety if r else {},
         }
         out["autopilot"] = self.record.summary()
+        if self.ground_node is not None:
+            out["ground_node"] = {"frames": self.ground_node["frames"], "reports": len(self.ground_node["reports"])}
         return out
+
+
+def with_traffic_url(loaded: LoadedMission, url: str) -> LoadedMission:
+    """The mission listening for traffic on url (the simulated ground node's reports)."""
+    m = loaded.mission
+    traffic = m.safety.traffic.model_copy(update={"enabled": True, "url": url})
+    safety = m.safety.model_copy(update={"traffic": traffic})
+    return loaded.model_copy(update={"mission": m.model_copy(update={"safety": safety})})
 
 
 def true_camera(loaded: LoadedMission, scenario: Scenario, scenario_path: Path) -> CameraConfig:
@@ -70,10 +82,17 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
     vehicle = SimulatedVehicle(scenario, loaded).start()
     pin(vehicle.pid, sim_cores)
     pin(0, companion_cores)  # this process runs the companion, as its own computer would
-    camera = video = None
+    camera = video = node = None
     result, error = None, None
     link = MavsdkLink(vehicle.url, loaded.mission.link)
     try:
+        if scenario.ground_node is not None:
+            # The node by the pad reports traffic straight to the companion's listener.
+            port = free_udp_port()
+            loaded = with_traffic_url(loaded, f"udpin:127.0.0.1:{port}")
+            node = SimulatedGroundNode(vehicle.truth_array, scenario, scenario_path, vehicle.pad_ned, vehicle.home_ref,
+                                       [f"udpout:127.0.0.1:{port}"]).start()
+            pin(node.pid, sim_cores)
         camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
                                  loaded.mission.pad, scenario).start()
         pin(camera.pid, sim_cores)
@@ -94,12 +113,13 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
         await link.close()
         if camera is not None:
             camera.stop()
+        node_record = node.stop() if node is not None else None
         if video is not None:
             video.close()
         record = vehicle.stop()
         record.raw["companion_core_freezes"] = watch.stop()
         pin(0, own_cores)
-    outcome = SimOutcome(result, record, error)
+    outcome = SimOutcome(result, record, error, node_record)
     if recorder is not None:
         traj = record.raw["trajectory"][::5]
         recorder.close(outcome.summary(), {"trajectory": [row[:4] for row in traj], "pad_ned": record.raw["pad_ned"],

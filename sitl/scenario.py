@@ -142,6 +142,49 @@ class SimObstacle(Strict):
         return self.label or OBSTACLE_DEFAULT_LABEL[self.kind]
 
 
+class IntruderWaypoint(Strict):
+    # Relative to the pad's true centre and the ground, metres.
+    north_m: float
+    east_m: float
+    height_m: PositiveFloat
+    wait_s: NonNegFloat = 0.0  # hovers here this long before flying on
+
+
+class SimIntruder(Strict):
+    # Another multirotor: flies its path (straight legs at speed_m_s); seen by the ground node's
+    # camera, never by the companion's own.
+    path: tuple[IntruderWaypoint, ...] = Field(min_length=1)
+    speed_m_s: PositiveFloat = 4.0
+    accel_m_s2: PositiveFloat = 3.0  # speeds up and brakes at each waypoint, as a multirotor does
+    width_m: PositiveFloat = 0.56  # rotor tip to rotor tip
+    arms: Literal[4, 6] = 4
+    heading_deg: float = 0.0
+    # Starts at the first waypoint once the vehicle's true height first drops below
+    # appears_below_height_m and (if given) appears_after_s have passed; neither: from the start.
+    appears_below_height_m: PositiveFloat | None = None
+    appears_after_s: NonNegFloat | None = None
+    leaves: bool = True  # gone after the last waypoint's wait
+
+
+class GroundNode(Strict):
+    # A ground observer node (`companion observe`, the product's own code) by the pad, its camera
+    # looking up; it sees the vehicle and the intruders and sends ADSB_VEHICLE reports.
+    config: str = "../../config/observer_sim.yaml"  # the node's configuration, relative to the scenario file
+    north_m: float = 0.0  # from the pad's true centre
+    east_m: float = 0.0
+    height_m: PositiveFloat = 0.3  # camera above the ground
+    fps: Annotated[float, Field(gt=0, le=60)] = 10.0
+    noise_sigma: NonNegFloat = 2.0
+    vehicle_width_m: PositiveFloat = 0.56  # the landing vehicle's own look
+    # Node outputs (pymavlink URLs) besides the ones the simulator wires up, e.g. a ground station.
+    extra_outputs: tuple[str, ...] = ()
+    # Where the node's camera really points, if not as its configuration says (a mounting error).
+    pointing_error_deg: NonNegFloat = 0.0
+    # model: the node's configured detector; ground_truth: the true silhouette boxes (tests of the
+    # ranging, tracking and reporting apart from any model).
+    detector: Literal["model", "ground_truth"] = "model"
+
+
 class SimDetector(Strict):
     # The simulator's ground-truth obstacle detector (mission safety.obstacles.source:
     # ground_truth): true boxes with pixel noise, dropped at random, plus random false alarms.
@@ -204,6 +247,8 @@ class Scenario(Strict):
     link_drops: tuple[LinkDrop, ...] = ()
     obstacles: tuple[SimObstacle, ...] = Field(default=(), max_length=8)
     detector: SimDetector = SimDetector()
+    intruders: tuple[SimIntruder, ...] = Field(default=(), max_length=4)
+    ground_node: GroundNode | None = None
     # Mission settings this scenario runs the companion with (section.field=value, as --set),
     # e.g. the simulator's ground-truth obstacle detector; `--set` on the command line wins.
     mission_overrides: tuple[str, ...] = ()

@@ -10,7 +10,8 @@ Rules, in order:
   2. a moving track whose path over the prediction horizon enters the margin -> blocked;
   3. an image-plane hit (no ground projection possible) overlapping the pad's box -> blocked;
   4. the pad's surface differs from the printed pad (occlusion) -> blocked;
-  5. no evidence is not clearance: below the safe height, no recent usable look at the pad
+  5. another aircraft inside the pad's cylinder (ADSB_VEHICLE traffic) -> blocked;
+  6. no evidence is not clearance: below the safe height, no recent usable look at the pad
      (pad lost, frame too dark, camera or detector stalled) -> not clear, then blocked.
 """
 
@@ -44,10 +45,15 @@ class PadLook:
 
 
 class PadSafetyMonitor:
-    def __init__(self, cfg: SafetyConfig, pad_size_m: float, pad_pose, detector_expected: bool):
+    def __init__(self, cfg: SafetyConfig, pad_size_m: float, pad_pose, detector_expected: bool, traffic=None,
+                 pad_expected_ned=None):
         """pad_pose(): the pad estimate now as ((north, east), heading rad), or None.
-        detector_expected: an obstacle detector is configured, so its silence is a stall."""
+        detector_expected: an obstacle detector is configured, so its silence is a stall.
+        traffic: a TrafficWatch (aircraft near the pad), or None; pad_expected_ned(): where the pad
+        is (NED, down = the ground) before the camera has found it, or None."""
         self.cfg = cfg
+        self.traffic = traffic
+        self.pad_expected_ned = pad_expected_ned
         self.pad_size_m = pad_size_m
         self.pad_pose = pad_pose
         self.detector_expected = detector_expected
@@ -102,7 +108,10 @@ class PadSafetyMonitor:
     def summary(self) -> dict:
         """What the monitor saw: confirmed tracks (label, closest and last distance to the pad's edge)."""
         with self._lock:
-            return {"tracks": {str(k): dict(v) for k, v in self.tracks_seen.items()}, "frames": self.frames_seen}
+            out = {"tracks": {str(k): dict(v) for k, v in self.tracks_seen.items()}, "frames": self.frames_seen}
+        if self.traffic is not None:
+            out["traffic"] = {k: dict(v) for k, v in self.traffic.seen.items()}
+        return out
 
     # ------------------------------------------------------------------ verdict out
 
@@ -133,7 +142,27 @@ class PadSafetyMonitor:
                     and self.last_surface.t - self.covered_since >= self.cfg.occlusion_confirm_s:
                 pct = 100 * self.last_surface.covered_fraction
                 return SafetyVerdict(False, f"pad occluded ({pct:.0f}% of it covered)", blocked=True, cause="occlusion")
+        traffic = self._traffic(now)
+        if traffic is not None:
+            return traffic
+        with self._lock:
             return self._evidence(now, height_above_pad_m)
+
+    def _traffic(self, now: float) -> SafetyVerdict | None:
+        if self.traffic is None:
+            return None
+        pad = self.pad_expected_ned() if self.pad_expected_ned is not None else None
+        if pad is None:
+            return None
+        pose = self.pad_pose()
+        if pose is not None:
+            pad = np.array([pose[0][0], pose[0][1], pad[2]])
+        inside = self.traffic.intruders(now, np.asarray(pad, float))
+        if not inside:
+            return None
+        a = min(inside, key=lambda i: i.distance_m)
+        return SafetyVerdict(False, f"aircraft {a.name} {a.height_m:.0f} m up, {a.distance_m:.0f} m from the pad",
+                             blocked=True, cause="traffic")
 
     def _entry_time(self, tr: GroundTrack, area: np.ndarray) -> float | None:
         """When the track's predicted footprint first enters the area, within the horizon."""

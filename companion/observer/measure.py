@@ -1,0 +1,137 @@
+"""From a detection box to a position: seed 002's similar triangles, made exact off-axis.
+
+The detector's box is only a coarse cue (at 60 m a 0.56 m drone is ten pixels wide, and a box
+around a foreshortened disc is not its width). So the drone's silhouette is cut out of the full-
+resolution frame around the box, each outline point's ray is laid on a level plane one metre
+above the camera, and there the outline is the drone's planform shrunk by its height: the circle
+that encloses the rotors has diameter W / H (Eq. 14, H = F W / w, is the centred, untilted case).
+This holds wherever the drone is in the view, for a tilted camera and a distorted lens.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..camera import CameraModel
+
+ROI_MARGIN = 0.35  # of the box size, each side: the whole silhouette, and sky around it
+ROI_MARGIN_MIN_PX = 4
+MIN_CONTRAST = 14.0  # grey levels between the sky and a drone's pixel
+CONTRAST_FRACTION = 0.2  # of the strongest contrast in the window (and above the sky's noise)
+NOISE_SIGMAS = 4.0
+CORE_FRACTION = 0.5  # parts of the silhouette must touch the box's central half
+JOIN_FRACTION = 0.12  # of the box size: gaps between a drone's parts that are bridged
+EDGE_PX = 2.0
+MIN_UP = 0.05  # rays within 3 degrees of the horizon are not ranged
+
+
+@dataclass(frozen=True)
+class AirMeasurement:
+    t: float
+    offset_ned: np.ndarray  # camera -> drone centre, metres
+    box: tuple[float, float, float, float]
+    width_px: float  # apparent diameter of the rotor circle
+    from_silhouette: bool  # False: from the detector's box alone (less precise)
+    score: float = 1.0
+
+    @property
+    def range_m(self) -> float:
+        return float(np.linalg.norm(self.offset_ned))
+
+    @property
+    def height_m(self) -> float:
+        return float(-self.offset_ned[2])
+
+
+def silhouette_outline(grey: np.ndarray, box) -> np.ndarray | None:
+    """Outline pixels (N, 2), full resolution, of the object inside a detection box: the pixels
+    that differ from the sky around it; None where there is no clear silhouette."""
+    h, w = grey.shape[:2]
+    x1, y1, x2, y2 = box
+    m = max(ROI_MARGIN * max(x2 - x1, y2 - y1), ROI_MARGIN_MIN_PX)
+    a0, b0 = max(int(x1 - m), 0), max(int(y1 - m), 0)
+    a1, b1 = min(int(np.ceil(x2 + m)), w), min(int(np.ceil(y2 + m)), h)
+    if a1 - a0 < 4 or b1 - b0 < 4:
+        return None
+    roi = grey[b0:b1, a0:a1].astype(np.float32)
+    border = np.concatenate([roi[0], roi[-1], roi[:, 0], roi[:, -1]])
+    sky = float(np.median(border))
+    noise = 1.4826 * float(np.median(np.abs(border - sky)))  # robust sigma of the sky around it
+    diff = np.abs(roi - sky)
+    strongest = float(np.percentile(diff, 99.5))
+    if strongest < MIN_CONTRAST:
+        return None
+    # As low as the sky's noise allows: translucent rotor discs and their anti-aliased rims are
+    # the outline that the width is measured on.
+    mask = (diff > max(MIN_CONTRAST, NOISE_SIGMAS * noise, CONTRAST_FRACTION * strongest)).astype(np.uint8)
+    # The rotor discs can be islands apart from the body: join nearby parts before choosing.
+    size = max(x2 - x1, y2 - y1)
+    r = max(1, int(round(JOIN_FRACTION * size)))
+    joined = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
+    cx, cy = (x1 + x2) / 2 - a0, (y1 + y2) / 2 - b0
+    hx, hy = CORE_FRACTION * (x2 - x1) / 2, CORE_FRACTION * (y2 - y1) / 2
+    wanted = []
+    for i in range(1, n):
+        left, top, cw, ch, _area = stats[i]
+        touches_core = left <= cx + hx and left + cw >= cx - hx and top <= cy + hy and top + ch >= cy - hy
+        # a part running off the window is sky structure (a cloud edge, a roof), not the drone
+        off_edge = left == 0 or top == 0 or left + cw >= a1 - a0 or top + ch >= b1 - b0
+        if touches_core and not off_edge:
+            wanted.append(i)
+    if not wanted:
+        return None
+    sel = (np.isin(labels, wanted) & (mask > 0)).astype(np.uint8)
+    contours, _ = cv2.findContours(sel, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    if not contours:
+        return None
+    pts = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
+    return pts + [a0, b0]  # through the boundary pixels' centres: with the low threshold, that is the rim
+
+
+def box_outline(box) -> np.ndarray:
+    """The box's edge midpoints: where a round planform touches its bounding box."""
+    x1, y1, x2, y2 = box
+    cx, cy = (x1 + x2) / 2, (y1 + y2) / 2
+    return np.array([[x1, cy], [x2, cy], [cx, y1], [cx, y2]], float)
+
+
+def on_level_plane(camera: CameraModel, rot_ned_from_cam: np.ndarray, pixels: np.ndarray) -> np.ndarray | None:
+    """Distorted pixels -> (N, 2) north/east points where their rays cross the level plane one
+    metre above the camera; None if any ray is at or below the horizon."""
+    ideal = camera.undistort_points(pixels)
+    rays = np.column_stack([ideal, np.ones(len(ideal))]) @ np.linalg.inv(camera.matrix).T @ rot_ned_from_cam.T
+    up = -rays[:, 2]
+    if np.any(up < MIN_UP * np.linalg.norm(rays, axis=1)):
+        return None
+    return rays[:, :2] / up[:, None]
+
+
+def measure(camera: CameraModel, rot_ned_from_cam: np.ndarray, grey: np.ndarray, box, t: float,
+            width_m: float, score: float = 1.0) -> AirMeasurement | None:
+    """A drone's offset from the camera, from its silhouette (or, failing that, its box); None
+    for a drone cut by the frame's edge (its size cannot be known) or too near the horizon."""
+    h, w = grey.shape[:2]
+    if box[0] < EDGE_PX or box[1] < EDGE_PX or box[2] > w - EDGE_PX or box[3] > h - EDGE_PX:
+        return None
+    outline = silhouette_outline(grey, box)
+    from_silhouette = outline is not None
+    if outline is None:
+        outline = box_outline(box)
+    plane = on_level_plane(camera, rot_ned_from_cam, outline)
+    if plane is None:
+        return None
+    (cn, ce), radius = cv2.minEnclosingCircle(plane.astype(np.float32))
+    if radius <= 0:
+        return None
+    height = width_m / (2.0 * radius)
+    if from_silhouette:
+        (_, _), r_px = cv2.minEnclosingCircle(outline.astype(np.float32))
+        width_px = 2.0 * r_px
+    else:
+        width_px = max(box[2] - box[0], box[3] - box[1])
+    return AirMeasurement(t, np.array([cn * height, ce * height, -height]), tuple(map(float, box)), float(width_px),
+                          from_silhouette, score)
