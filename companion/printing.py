@@ -26,7 +26,8 @@ def write_sheet(image: np.ndarray, size_m: tuple[float, float], out_stem: Path, 
     page_w, page_h = w_m + 2 * MARGIN_M, h_m + 2 * MARGIN_M + CAPTION_M
     fig = plt.figure(figsize=(page_w / INCH_M, page_h / INCH_M))
     ax = fig.add_axes([MARGIN_M / page_w, (MARGIN_M + CAPTION_M) / page_h, w_m / page_w, h_m / page_h])
-    ax.imshow(image, cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    # "none": the pattern goes into the PDF as its own pixels, not resampled to a page-sized raster
+    ax.imshow(image, cmap="gray", vmin=0, vmax=255, interpolation="none")
     ax.set_axis_off()
     fig.text(MARGIN_M / page_w, MARGIN_M / page_h, caption + "  —  print at 100 % (no scaling); check the dimensions",
              fontsize=9, va="bottom")

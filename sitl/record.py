@@ -166,6 +166,7 @@ class FlightRecord:
             "max_setpoint_gap_excluding_host_stalls_s": round(self.max_setpoint_gap_in_offboard(excuse_host_stalls=True), 4),
             "host_stalls": len(self.host_stalls()),
             "events": self.events(),
+            "statustexts": self.statustexts(),
             "yaw_error_deg": None if td is None else round(td["yaw_error_deg"], 2),
         }
 

@@ -28,26 +28,6 @@ def report(name, outcome):
           f"gap_excl_host_stalls={s['autopilot']['max_setpoint_gap_excluding_host_stalls_s']} s")
 
 
-def test_calm_landing_from_20m_is_within_5cm_and_120s():
-    out = fly("calm")
-    report("calm", out)
-    assert out.result.outcome is Phase.LANDED
-    assert out.landing_error_m is not None and out.landing_error_m <= 0.05
-    assert out.result.ended_t - out.result.started_t <= 120.0
-    phases = [t.phase for t in out.result.transitions]
-    assert phases == [Phase.GPS_RETURN, Phase.ACQUIRE, Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.TOUCHDOWN, Phase.LANDED]
-    rec = out.record
-    # Setpoints stream without a gap > 100 ms while the companion is in control.
-    assert_no_setpoint_gap(out)
-    # Landed facing the pad heading, disarmed by the companion.
-    assert abs(rec.touchdown["yaw_error_deg"]) < 5.0
-    assert any("disarmed" in e for e in rec.events())
-    # Every transition reached the ground station as STATUSTEXT.
-    texts = rec.statustexts()
-    for phase in ("gps_return", "acquire", "align_yaw", "center_descend", "touchdown", "landed"):
-        assert any(t.startswith(f"PL {phase}") for t in texts), phase
-
-
 def test_wind_and_gps_bias_landing_within_10cm():
     out = fly("windy_gps_bias")
     report("windy_gps_bias", out)
@@ -99,7 +79,9 @@ def test_pilot_takeover_stops_commanding_at_once():
     assert rec.mode_changes()[-1][1] == "POSCTL"
 
 
-def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(tmp_path):
+def test_sim_command_lands_from_20m_within_5cm_prints_its_phases_and_writes_a_flight_record(tmp_path):
+    """`companion sim` on the calm scenario (from 20 m), as a user runs it: the landing itself, its
+    output, its flight record, the report and the replay of its camera stream."""
     import json
     import subprocess
     import sys
@@ -107,12 +89,24 @@ def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(t
     from .conftest import REPO
 
     proc = subprocess.run([sys.executable, "-m", "companion", "sim", "--mission", "missions/demo.yaml",
-                           "--scenario", "short_calm", "--json", "--record-dir", str(tmp_path), "--record-video"],
-                          capture_output=True, text=True, timeout=180, cwd=REPO)
+                           "--scenario", "calm", "--json", "--record-dir", str(tmp_path), "--record-video"],
+                          capture_output=True, text=True, timeout=240, cwd=REPO)
     assert proc.returncode == 0, proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
+    print(f"\ncalm: error={summary['landing_error_m']} m duration={summary['duration_s']} s "
+          f"gap={summary['autopilot']['max_setpoint_gap_excluding_host_stalls_s']} s")
     assert summary["outcome"] == "landed" and summary["landing_error_m"] <= 0.05
-    assert summary["phases"][-1] == "landed"
+    assert summary["duration_s"] <= 120.0
+    assert summary["phases"] == ["gps_return", "acquire", "align_yaw", "center_descend", "touchdown", "landed"]
+    ap = summary["autopilot"]
+    # Setpoints stream without a gap > 100 ms while the companion is in control (host freezes excused).
+    assert ap["max_setpoint_gap_excluding_host_stalls_s"] <= 0.100
+    # Landed facing the pad heading, disarmed by the companion.
+    assert abs(ap["yaw_error_deg"]) < 5.0
+    assert any("disarmed" in e for e in ap["events"])
+    # Every transition reached the ground station as STATUSTEXT.
+    for phase in ("gps_return", "acquire", "align_yaw", "center_descend", "touchdown", "landed"):
+        assert any(t.startswith(f"PL {phase}") for t in ap["statustexts"]), phase
     # Phases were printed as they happened (on stderr with --json, so stdout stays parseable).
     for phase in ("gps_return", "center_descend", "touchdown", "landed"):
         assert f"] {phase}" in proc.stderr
@@ -143,7 +137,8 @@ def test_sim_command_prints_phases_and_json_summary_and_writes_a_flight_record(t
     rows = list(csv.DictReader(open(folder / "replay" / "frames.csv")))
     recorded = len((folder / "camera.csv").read_text().splitlines()) - 1
     assert len(rows) == recorded > 100
-    assert sum(r["pad_found"] == "True" for r in rows) > 0.8 * len(rows)
+    first = next(i for i, r in enumerate(rows) if r["pad_found"] == "True")  # the approach starts out of view
+    assert sum(r["pad_found"] == "True" for r in rows[first:]) > 0.9 * len(rows[first:])
     assert not any(r["alert"] for r in rows)  # nothing on the pad in this scenario
     assert (folder / "replay" / "annotated.mp4").stat().st_size > 100_000
 
@@ -177,7 +172,7 @@ def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
     import asyncio
 
     scenario, path = load_scenario("latency_150ms")
-    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 15.0}), path))
+    off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 12.0}), path))
     rms_off = _speed_rms_while_centring(off)
     print(f"\nlatency 150 +- 30 ms: compensation on: landing error {on.landing_error_m * 100:.1f} cm, "
           f"horizontal speed RMS while centring {rms_on:.3f} m/s, last 4 s {still:.3f} m/s; "

@@ -111,7 +111,7 @@ def test_the_observe_command_prints_the_table_of_true_and_measured_heights(tmp_p
     short = text.split("intruders:")[0] + """intruders:
   - speed_m_s: 10.0
     accel_m_s2: 6.0
-    appears_after_s: 4.0
+    appears_after_s: 3.0
     path:
       - {north_m: 1.0, east_m: 1.5, height_m: 10.3, wait_s: 2.0}
       - {north_m: -3.0, east_m: -1.0, height_m: 30.3, wait_s: 2.0}

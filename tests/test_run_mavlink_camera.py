@@ -21,6 +21,7 @@ def test_run_lands_on_a_simulator_with_nothing_but_mavlink(tmp_path, demo_missio
     data.update(vehicle=str((DEMO_MISSION.parent / data["vehicle"]).resolve()),
                 camera=str((DEMO_MISSION.parent / data["camera"]).resolve()))
     data["approach"]["altitude_m"] = 12
+    data["descent"] = {"speed_gain_per_s": 0.5}  # twice the default: a shorter test (this one is about the link)
     mission = tmp_path / "mission.yaml"
     mission.write_text(yaml.safe_dump(data))
     vehicle = SimulatedVehicle(scenario, demo_mission).start()

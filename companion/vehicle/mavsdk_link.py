@@ -122,6 +122,7 @@ class MavsdkLink:
         self._system = await self._mavsdk.first_autopilot(timeout_s=self.cfg.connect_timeout_s)
         if self._system is None:
             raise LinkError(f"no autopilot heard on '{self.url}' within {self.cfg.connect_timeout_s:.0f} s")
+        self.last_heard_t = time.monotonic()  # connecting took a while: that was no outage
         self._telemetry = TelemetryAsync(self._system)
         self._action = ActionAsync(self._system)
         self._status = ServerUtilityAsync(self._system)

@@ -4,4 +4,5 @@ seed: 16
 start: {north_m: -3, east_m: 2, height_m: 10, heading_deg: 0}
 link_drops:
   - {below_height_m: 6.0, duration_s: 5.0}
-mission_overrides: [approach.altitude_m=10]
+# descent.speed_gain_per_s: twice the default, to keep the test suite short (precision is not what this tests)
+mission_overrides: [approach.altitude_m=10, descent.speed_gain_per_s=0.5]

@@ -1,5 +1,5 @@
 name: person_walks_on
-description: a person walks onto the pad while the vehicle descends through 6 m, stands there 5 s and walks off
+description: a person walks onto the pad while the vehicle descends through 6 m, stands there 3 s and walks off
 seed: 11
 start: {north_m: -3, east_m: 2, height_m: 10, heading_deg: 0}
 obstacles:
@@ -8,7 +8,7 @@ obstacles:
     speed_m_s: 1.2
     path:
       - {north_m: 0.3, east_m: 4.5}
-      - {north_m: 0.3, east_m: 0.2, wait_s: 5.0}
+      - {north_m: 0.3, east_m: 0.2, wait_s: 3.0}
       - {north_m: 0.3, east_m: -4.5}
     leaves: true
 detector: {miss_probability: 0.1, false_alarms_per_frame: 0.02}

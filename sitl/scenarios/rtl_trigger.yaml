@@ -4,4 +4,5 @@ seed: 9
 start: {north_m: -14, east_m: 9, height_m: 12, heading_deg: 0}
 pilot:
   - {after_s: 3.0, while_mode: HOLD, set_mode: RTL}
-mission_overrides: [approach.altitude_m=12]
+# descent.speed_gain_per_s: twice the default, to keep the test suite short (precision is not what this tests)
+mission_overrides: [approach.altitude_m=12, descent.speed_gain_per_s=0.5]
