@@ -6,7 +6,7 @@
     companion replay VIDEO --mission M                        the perception on a recorded flight
     companion bench | ranging | report DIR | reference        figures, and the configuration reference
     companion calibrate | make-board | make-pad               camera calibration, printable sheets
-    companion make-dataset | train | eval                     the pattern-pad detector: data, training, metrics
+    companion make-dataset | train | eval | quantize          the detectors (pattern pad, drones): data, training, metrics, INT8
     companion observe --config C [--sim S]                    ground observer node: drones -> ADSB_VEHICLE
 """
 

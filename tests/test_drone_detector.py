@@ -107,24 +107,25 @@ def test_precision_recall_counts(tmp_path):
 # --------------------------------------------------------------------------- the variants
 
 
-def test_variants_build_with_expected_relative_size():
-    torch = pytest.importorskip("torch")
-    from companion.training.network import GhostConv, PatternDetector, parameter_count
-    from companion.training.trainer import build_model
+def test_the_shipped_variants_are_the_papers_three_networks():
+    """From the shipped ONNX graphs (no torch needed): SiLU and ReLU differ only in the activation,
+    GhostConv has fewer parameters and a cheap depthwise half in every convolution."""
+    import onnx
 
-    models = {v: build_model(EXPERIMENTS[f"drone-{v}"]).eval() for v in ("silu", "relu", "ghost")}
-    n = {v: parameter_count(m) for v, m in models.items()}
-    assert n["silu"] == n["relu"]
-    assert n["ghost"] < 0.85 * n["silu"]
-    assert not any(isinstance(m, torch.nn.SiLU) for m in models["relu"].modules())
-    assert not any(isinstance(m, torch.nn.ReLU) for m in models["silu"].modules())
-    assert sum(isinstance(m, GhostConv) for m in models["ghost"].modules()) > 30
-    with torch.no_grad():
-        for m in models.values():
-            assert m(torch.zeros(1, 3, 320, 320)).shape == (1, 40 * 40 + 20 * 20 + 10 * 10, 6)
-    # the pattern model's default construction is unchanged (its shipped record's size)
-    record = json.loads(EXPERIMENTS["ayolox"].output.with_suffix(".json").read_text())
-    assert parameter_count(PatternDetector()) == record["parameters"]
+    graphs, params = {}, {}
+    for v in ("silu", "relu", "ghost"):
+        path = EXPERIMENTS[f"drone-{v}"].output
+        graphs[v] = onnx.load(str(path)).graph
+        params[v] = json.loads(path.with_suffix(".json").read_text())["parameters"]
+    ops = {v: [n.op_type for n in g.node] for v, g in graphs.items()}
+
+    def depthwise(g):
+        return sum(1 for n in g.node if n.op_type == "Conv" and any(a.name == "group" and a.i > 1 for a in n.attribute))
+
+    assert params["silu"] == params["relu"] and params["ghost"] < 0.85 * params["silu"]
+    assert "Relu" in ops["relu"] and "Relu" not in ops["silu"]
+    assert ops["silu"].count("Sigmoid") > 30 and ops["relu"].count("Sigmoid") < 10  # SiLU = x * sigmoid(x)
+    assert depthwise(graphs["ghost"]) > depthwise(graphs["silu"]) + 30
 
 
 # --------------------------------------------------------------------------- the shipped models
