@@ -722,8 +722,12 @@ def _evaluate_drone_models(models, test_dir, threads, score):
 def quantize(exp_names):
     """INT8 (QDQ, per-channel, static; onnxruntime) of trained detector(s), for the edge."""
     from .training import experiment as E
-    from .training.quantize import quantize as run_quantize
 
+    try:
+        from .training.quantize import quantize as run_quantize
+    except ImportError as exc:
+        click.echo(f"error: quantizing needs onnx: pip install -e '.[train]' ({exc})", err=True)
+        sys.exit(2)
     names = exp_names or E.DRONE_EXPERIMENTS
     unknown = [n for n in names if n not in E.EXPERIMENTS or E.EXPERIMENTS[n].quantized is None]
     if unknown:

@@ -15,7 +15,7 @@ from .host import pin, split_cores
 from .scenario import Scenario
 
 POLL_S = 0.2
-INTRUDER_START_S = 3.0  # intruders have appeared by then
+INTRUDER_START_S = 3.0  # intruders have appeared this long after they are due
 
 
 def intruders_done(vehicle: SimulatedVehicle, scenario: Scenario, started: float) -> bool:
@@ -23,7 +23,8 @@ def intruders_done(vehicle: SimulatedVehicle, scenario: Scenario, started: float
     elapsed = time.monotonic() - started
     if elapsed > scenario.time_limit_s:
         return True
-    if not scenario.intruders or elapsed < INTRUDER_START_S:
+    latest_start = max((o.appears_after_s or 0.0) for o in scenario.intruders) if scenario.intruders else 0.0
+    if not scenario.intruders or elapsed < latest_start + INTRUDER_START_S:
         return False
     return not (vehicle.truth().intruders[:len(scenario.intruders), 0] > 0.5).any()
 

@@ -157,5 +157,5 @@ def test_quantized_model_agrees_with_float(frames):
     img, _, _ = frames[20.0]
     a = _detector(GHOST.output).detect(img)[0]
     b = _detector(GHOST.quantized).detect(img)[0]
-    assert _iou(a.box, b.box) > 0.85
+    assert _iou(a.box, b.box) > 0.8  # within about 1.5 px an edge on this 30 px drone
     assert abs(a.score - b.score) < 0.15

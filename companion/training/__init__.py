@@ -1,6 +1,9 @@
-"""The pattern-pad detector's training side, kept apart as YOLOX keeps it:
+"""The detectors' training side (the pattern pad's, the ground observer's drones), kept apart as
+YOLOX keeps it:
 
 - `synthetic`: copy-paste scenes of the pattern pad and their COCO labels (no torch);
+- `sky`, `drone_synthetic`: upward views of multirotors against the sky, and their labels (no torch);
+- `quantize`: INT8 models for the edge (onnx, the `train` extra);
 - `network`: the A-YOLOX-style network (torch, the optional `train` extra);
 - `trainer`: the training loop and the ONNX export;
 - `evaluation`: COCO metrics of an ONNX model on a rendered test set (no torch);

@@ -89,9 +89,13 @@ def render_scene(rng: np.random.Generator, conditions: sky.SkyConditions = sky.T
         width, height = FRAME
         x0 = y0 = 0.0
     else:
-        x0, y0 = rng.uniform(0, FRAME[0] - width), rng.uniform(0, FRAME[1] - height)
+        x0, y0 = float(rng.integers(0, FRAME[0] - width + 1)), float(rng.integers(0, FRAME[1] - height + 1))
     k = camera_matrix(x0, y0)
-    img = sky.sky_background(rng, height, width, conditions)
+    # A window is cut from a whole frame's sky, so that clouds, the sun and the silhouettes of
+    # buildings and trees have the sizes the camera really sees (drawn at the window's own
+    # scale they were small, and the model took large dark edges for drones).
+    xi, yi = int(x0), int(y0)
+    img = np.ascontiguousarray(sky.sky_background(rng, FRAME[1], FRAME[0], conditions)[yi:yi + height, xi:xi + width])
     az = rng.uniform(0, 2 * math.pi)
     cam_tilt = _rotation([math.cos(az), math.sin(az), 0.0], math.radians(rng.uniform(0, MAX_CAMERA_TILT_DEG)))
     if rng.random() < conditions.distractor_probability:
