@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass
 
 from ..errors import LinkError
-from .mavlink2 import mavlink, mavutil
+from .mavlink2 import BackgroundLink, mavlink, mavutil
 
 log = logging.getLogger(__name__)
 
@@ -95,7 +95,7 @@ class AdsbPublisher:
             c.close()
 
 
-class TrafficListener:
+class TrafficListener(BackgroundLink):
     """Keeps the latest ADSB_VEHICLE per ICAO address heard on one connection (a thread)."""
 
     def __init__(self, url: str, system_id: int = 1, component_id: int = 196):
@@ -114,13 +114,6 @@ class TrafficListener:
         self._thread = threading.Thread(target=self._run, name="traffic", daemon=True)
         self._thread.start()
         return self
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        if self.conn is not None:
-            self.conn.close()
 
     def _run(self) -> None:
         next_hb = 0.0

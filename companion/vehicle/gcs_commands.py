@@ -13,7 +13,7 @@ import time
 
 
 from ..errors import LinkError
-from .mavlink2 import mavlink, mavutil
+from .mavlink2 import BackgroundLink, mavlink, mavutil
 
 log = logging.getLogger(__name__)
 
@@ -22,7 +22,7 @@ LISTENER_COMPONENT = 198
 HEARTBEAT_PERIOD_S = 1.0
 
 
-class CommandListener:
+class CommandListener(BackgroundLink):
     def __init__(self, url: str, command: int, can_accept, system_id: int = 1):
         """can_accept(): (True, "") when the landing can start, else (False, why)."""
         self.url = url
@@ -43,13 +43,6 @@ class CommandListener:
             raise LinkError(f"cannot open the command connection '{self.url}': {exc}") from None
         self._thread = threading.Thread(target=self._run, name="gcs-commands", daemon=True)
         self._thread.start()
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        if self.conn is not None:
-            self.conn.close()
 
     def _run(self) -> None:
         next_hb = 0.0

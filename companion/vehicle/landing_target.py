@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from ..errors import LinkError
-from .mavlink2 import mavlink, mavutil
+from .mavlink2 import BackgroundLink, mavlink, mavutil
 from ..geometry import rot_ned_from_body
 
 log = logging.getLogger(__name__)
@@ -42,7 +42,7 @@ def pymavlink_url(mavsdk_url: str) -> str | None:
     return None
 
 
-class LandingTargetLink:
+class LandingTargetLink(BackgroundLink):
     def __init__(self, url: str, dialect: str, system_id: int = 1):
         self.url = url
         self.dialect = dialect
@@ -65,13 +65,6 @@ class LandingTargetLink:
             raise LinkError(f"cannot open the LANDING_TARGET connection '{self.url}': {exc}") from None
         self._thread = threading.Thread(target=self._run, name="landing-target-rx", daemon=True)
         self._thread.start()
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        if self.conn is not None:
-            self.conn.close()
 
     def _run(self) -> None:
         next_hb = 0.0
