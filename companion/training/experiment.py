@@ -38,6 +38,7 @@ class Experiment:
     ema_decay: float = 0.999
     mosaic_probability: float = 0.5
     no_mosaic_last_epochs: int = 4  # YOLOX turns mosaic off for the last epochs
+    l1_loss: bool = False  # YOLOX's L1 box term in those last epochs
     hsv_gains: tuple[float, float, float] = (0.015, 0.6, 0.4)
     scale_range: tuple[float, float] = (0.6, 1.4)
     train_images: int = 8000

@@ -208,11 +208,20 @@ def simota(boxes, obj, cls, centres, strides, gt_boxes, gt_cls, classes: int):
     return fg, matched, ious[matched, fg_c]
 
 
-def detection_loss(out: torch.Tensor, targets: list[torch.Tensor], cells, strides, classes: int):
+def l1_targets(gt: torch.Tensor, cells: torch.Tensor, strides: torch.Tensor) -> torch.Tensor:
+    """The raw head outputs that decode exactly to the xyxy boxes gt (decode_boxes inverted)."""
+    centre = (gt[:, :2] + gt[:, 2:]) / 2
+    size = (gt[:, 2:] - gt[:, :2]).clamp(min=1e-3)
+    return torch.cat([centre / strides[:, None] - cells, torch.log(size / strides[:, None])], 1)
+
+
+def detection_loss(out: torch.Tensor, targets: list[torch.Tensor], cells, strides, classes: int, l1: bool = False):
+    """YOLOX's loss; l1 adds its L1 term on the raw box outputs (for the last, mosaic-free epochs:
+    it sharpens the boxes, which is what the stricter IoUs of mAP 0.5:0.95 ask for)."""
     boxes = decode_boxes(out[..., :4], cells, strides)
     obj_t = torch.zeros(out.shape[:2])
     obj_w = torch.ones(out.shape[:2])
-    fg_boxes, fg_targets, fg_cls, fg_cls_t = [], [], [], []
+    fg_boxes, fg_targets, fg_cls, fg_cls_t, fg_raw, fg_raw_t = [], [], [], [], [], []
     centres = (cells + 0.5) * strides[:, None]
     for b, t in enumerate(targets):
         ignore = t[:, 5] > 0.5
@@ -225,6 +234,9 @@ def detection_loss(out: torch.Tensor, targets: list[torch.Tensor], cells, stride
             fg_targets.append(gt[matched, 1:5])
             fg_cls.append(out[b, fg, 5:])
             fg_cls_t.append(F.one_hot(gt[matched, 0].long(), classes).float() * iou[:, None])
+            if l1:
+                fg_raw.append(out[b, fg, :4])
+                fg_raw_t.append(l1_targets(gt[matched, 1:5], cells[fg], strides[fg]))
         else:
             fg = torch.zeros(out.shape[1], dtype=torch.bool)
         if ignore.any():  # anchors inside an ignore region learn nothing about objectness
@@ -239,8 +251,10 @@ def detection_loss(out: torch.Tensor, targets: list[torch.Tensor], cells, stride
         loss_cls = F.binary_cross_entropy_with_logits(torch.cat(fg_cls), torch.cat(fg_cls_t), reduction="sum") / n_fg
     else:
         loss_box = loss_cls = out.sum() * 0.0
-    parts = {"box": float(loss_box.detach()), "obj": float(loss_obj.detach()), "cls": float(loss_cls.detach())}
-    return BOX_LOSS_WEIGHT * loss_box + loss_obj + loss_cls, parts
+    loss_l1 = F.l1_loss(torch.cat(fg_raw), torch.cat(fg_raw_t), reduction="sum") / n_fg if fg_raw else out.sum() * 0.0
+    parts = {"box": float(loss_box.detach()), "obj": float(loss_obj.detach()), "cls": float(loss_cls.detach()),
+             "l1": float(loss_l1.detach())}
+    return BOX_LOSS_WEIGHT * loss_box + loss_obj + loss_cls + loss_l1, parts
 
 
 # --------------------------------------------------------------------------- training
@@ -303,7 +317,8 @@ def train(exp: Experiment, progress: bool = True) -> dict:
         data.epoch = epoch
         data.mosaic = epoch < exp.epochs - exp.no_mosaic_last_epochs
         model.train()
-        sums = {"loss": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0}
+        use_l1 = exp.l1_loss and not data.mosaic
+        sums = {"loss": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0, "l1": 0.0}
         bar = tqdm(loader, desc=f"{exp.name} epoch {epoch + 1}/{exp.epochs}", unit="batch", disable=not progress, leave=False)
         for images, targets in bar:
             lr = exp.learning_rate * (step / max(warmup, 1) if step < warmup else
@@ -311,7 +326,7 @@ def train(exp: Experiment, progress: bool = True) -> dict:
             for g in opt.param_groups:
                 g["lr"] = lr
             out = model(images)
-            loss, parts = detection_loss(out, targets, cells, strides, len(exp.classes))
+            loss, parts = detection_loss(out, targets, cells, strides, len(exp.classes), use_l1)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -370,7 +385,7 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f" {DATA_SOURCES[exp.task]}; labels from the rendering). Nothing downloaded.",
         f"- Recipe: {exp.epochs} epochs, batch {exp.batch_size}, AdamW lr {exp.learning_rate} (cosine, warm-up"
         f" {exp.warmup_epochs} epoch), EMA {exp.ema_decay}, mosaic p {exp.mosaic_probability} (off for the last"
-        f" {exp.no_mosaic_last_epochs} epochs), HSV jitter {exp.hsv_gains}, scale {exp.scale_range}, {exp.train_size} px"
+        f" {exp.no_mosaic_last_epochs} epochs{', with the L1 box loss' if exp.l1_loss else ''}), HSV jitter {exp.hsv_gains}, scale {exp.scale_range}, {exp.train_size} px"
         f" training windows, CBAM {'on' if exp.attention else 'off'}, seed {exp.seed}.",
         *([(f"- Network: variant `{exp.variant}` (seed 002 Table 3), backbone widths {exp.widths}, neck/head width"
             f" {exp.neck_width}, classes {exp.classes}.")] if exp.task != "pattern" else []),
