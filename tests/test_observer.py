@@ -60,6 +60,23 @@ def test_the_height_comes_from_the_silhouette_anywhere_in_a_tilted_distorted_vie
         assert max(errors) < tolerance, errors
 
 
+@pytest.mark.parametrize("part", ["quadrant", "left half", "centre third"])
+def test_a_box_on_part_of_a_drone_still_ranges_the_whole_drone(part):
+    # The detector sometimes boxes one rotor or the body alone; ranging that box would put the
+    # drone two or three times too high.
+    cam = CameraModel.from_config(load_camera(GROUND_CAMERA))
+    rot = rot_ned_from_sky_camera(80.0, 200.0)
+    renderer = SkyRenderer(cam, rot, np.zeros(3), [MultirotorLook()], 3, 2.0)
+    img, boxes = renderer.render([(0, np.array([2.0, -1.0, -20.0]), rot_ned_from_body(0.0, 0.0, 0.7))])
+    x1, y1, x2, y2 = boxes[0]
+    w, h = x2 - x1, y2 - y1
+    box = {"quadrant": (x1, y1, x1 + w / 2, y1 + h / 2), "left half": (x1, y1, x1 + w / 2, y2),
+           "centre third": (x1 + w / 3, y1 + h / 3, x2 - w / 3, y2 - h / 3)}[part]
+    m = measure(cam, rot, cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), box, 0.0, 0.56)
+    assert m is not None and m.from_silhouette
+    assert m.height_m == pytest.approx(20.0, rel=0.03)
+
+
 def test_a_drone_cut_by_the_frame_edge_is_not_ranged():
     cam = CameraModel.from_config(load_camera(GROUND_CAMERA))
     grey = np.full((cam.height, cam.width), 200, np.uint8)

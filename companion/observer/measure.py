@@ -24,6 +24,8 @@ CONTRAST_FRACTION = 0.2  # of the strongest contrast in the window (and above th
 NOISE_SIGMAS = 4.0
 CORE_FRACTION = 0.5  # parts of the silhouette must touch the box's central half
 JOIN_FRACTION = 0.12  # of the box size: gaps between a drone's parts that are bridged
+GROW_STEPS = 3  # window regrowths around a silhouette that runs off it
+GROW_LIMIT = 4.0  # of the box size: a silhouette larger than that is not one drone
 EDGE_PX = 2.0
 MIN_UP = 0.05  # rays within 3 degrees of the horizon are not ranged
 
@@ -48,9 +50,32 @@ class AirMeasurement:
 
 def silhouette_outline(grey: np.ndarray, box) -> np.ndarray | None:
     """Outline pixels (N, 2), full resolution, of the object inside a detection box: the pixels
-    that differ from the sky around it; None where there is no clear silhouette."""
+    that differ from the sky around it; None where there is no clear silhouette.
+
+    A box on a part of a drone (one rotor, the body: the detector sometimes gives those) has the
+    rest of the drone running off its window; the window then grows around the whole silhouette,
+    up to GROW_LIMIT times the box. What still runs off is sky structure and is left out."""
+    size = max(box[2] - box[0], box[3] - box[1])
+    window = tuple(map(float, box))
+    for _ in range(GROW_STEPS):
+        found = _silhouette_in(grey, box, window, size)
+        if found is None:
+            return None
+        outline, grown = found
+        if grown is None:
+            return outline
+        if max(grown[2] - grown[0], grown[3] - grown[1]) > GROW_LIMIT * size:
+            break
+        window, size = grown, max(grown[2] - grown[0], grown[3] - grown[1])
+    found = _silhouette_in(grey, box, tuple(map(float, box)), max(box[2] - box[0], box[3] - box[1]), grow=False)
+    return None if found is None else found[0]
+
+
+def _silhouette_in(grey: np.ndarray, box, window, size: float, grow: bool = True):
+    """(outline or None, None) from the window around `window`, or (None, a larger window) when
+    a part touching the box's core runs off it and grow is set; None: no clear silhouette."""
     h, w = grey.shape[:2]
-    x1, y1, x2, y2 = box
+    x1, y1, x2, y2 = window
     m = max(ROI_MARGIN * max(x2 - x1, y2 - y1), ROI_MARGIN_MIN_PX)
     a0, b0 = max(int(x1 - m), 0), max(int(y1 - m), 0)
     a1, b1 = min(int(np.ceil(x2 + m)), w), min(int(np.ceil(y2 + m)), h)
@@ -68,20 +93,24 @@ def silhouette_outline(grey: np.ndarray, box) -> np.ndarray | None:
     # the outline that the width is measured on.
     mask = (diff > max(MIN_CONTRAST, NOISE_SIGMAS * noise, CONTRAST_FRACTION * strongest)).astype(np.uint8)
     # The rotor discs can be islands apart from the body: join nearby parts before choosing.
-    size = max(x2 - x1, y2 - y1)
     r = max(1, int(round(JOIN_FRACTION * size)))
     joined = cv2.dilate(mask, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
     n, labels, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
-    cx, cy = (x1 + x2) / 2 - a0, (y1 + y2) / 2 - b0
-    hx, hy = CORE_FRACTION * (x2 - x1) / 2, CORE_FRACTION * (y2 - y1) / 2
-    wanted = []
+    bx1, by1, bx2, by2 = box
+    cx, cy = (bx1 + bx2) / 2 - a0, (by1 + by2) / 2 - b0
+    hx, hy = CORE_FRACTION * (bx2 - bx1) / 2, CORE_FRACTION * (by2 - by1) / 2
+    wanted, running_off = [], []
     for i in range(1, n):
         left, top, cw, ch, _area = stats[i]
         touches_core = left <= cx + hx and left + cw >= cx - hx and top <= cy + hy and top + ch >= cy - hy
-        # a part running off the window is sky structure (a cloud edge, a roof), not the drone
         off_edge = left == 0 or top == 0 or left + cw >= a1 - a0 or top + ch >= b1 - b0
-        if touches_core and not off_edge:
-            wanted.append(i)
+        if touches_core:
+            (running_off if off_edge else wanted).append(i)
+    if running_off and grow:
+        ext = np.array([[stats[i][0], stats[i][1], stats[i][0] + stats[i][2], stats[i][1] + stats[i][3]] for i in running_off])
+        grown = (min(x1, a0 + ext[:, 0].min()), min(y1, b0 + ext[:, 1].min()),
+                 max(x2, a0 + ext[:, 2].max()), max(y2, b0 + ext[:, 3].max()))
+        return None, grown
     if not wanted:
         return None
     sel = (np.isin(labels, wanted) & (mask > 0)).astype(np.uint8)
@@ -89,7 +118,7 @@ def silhouette_outline(grey: np.ndarray, box) -> np.ndarray | None:
     if not contours:
         return None
     pts = np.concatenate([c.reshape(-1, 2) for c in contours]).astype(np.float64)
-    return pts + [a0, b0]  # through the boundary pixels' centres: with the low threshold, that is the rim
+    return pts + [a0, b0], None  # through the boundary pixels' centres: with the low threshold, that is the rim
 
 
 def box_outline(box) -> np.ndarray:
