@@ -600,7 +600,8 @@ def make_dataset(task, split, out_dir, images, seed):
 @click.option("--exp", "exp_name", default="ayolox", show_default=True, help="experiment (companion/training/experiment.py)")
 @click.option("--epochs", type=int, default=None, help="override the experiment's epochs (quick trials)")
 @click.option("--threads", type=int, default=None, help="torch threads (default: the experiment's)")
-def train(exp_name, epochs, threads):
+@click.option("--resume", is_flag=True, help="continue an interrupted run of the same recipe from its last epoch's checkpoint")
+def train(exp_name, epochs, threads, resume):
     """Train a detector on CPU and export ONNX (needs the `train` extra: torch): the pattern pad's
     (ayolox, ablation-*) or the ground observer's drone detector (drone-silu, drone-relu, drone-ghost)."""
     import dataclasses
@@ -611,6 +612,7 @@ def train(exp_name, epochs, threads):
         click.echo(f"error: unknown experiment {exp_name!r} (known: {', '.join(EXPERIMENTS)})", err=True)
         sys.exit(2)
     try:
+        from .training.trainer import ResumeError
         from .training.trainer import train as run_training
     except ImportError as exc:
         click.echo(f"error: training needs torch: pip install -e '.[train]' ({exc})", err=True)
@@ -620,7 +622,11 @@ def train(exp_name, epochs, threads):
         exp = dataclasses.replace(exp, epochs=epochs)
     if threads is not None:
         exp = dataclasses.replace(exp, threads=threads)
-    summary = run_training(exp)
+    try:
+        summary = run_training(exp, resume=resume)
+    except ResumeError as exc:
+        click.echo(f"error: cannot resume: {exc}", err=True)
+        sys.exit(2)
     click.echo(f"wrote {exp.output} ({summary['parameters']} parameters, {summary['training_minutes']} min)")
 
 

@@ -291,18 +291,59 @@ def _param_groups(model: nn.Module, weight_decay: float):
     return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
 
 
-def train(exp: Experiment, progress: bool = True) -> dict:
-    """Render the training set if it is missing, train, export ONNX; returns a summary."""
+class ResumeError(ValueError):
+    """A checkpoint that this experiment cannot continue from (the message says why)."""
+
+
+# Recipe fields that do not change the result, so a run may resume with others.
+RESUMABLE_CHANGES = ("threads",)
+
+
+def checkpoint_path(exp: Experiment) -> Path:
+    """Written after every epoch: the EMA weights ("model") and the whole training state ("state")."""
+    return exp.data_dir / f"{exp.name}-last.pt"
+
+
+def _recipe(exp: Experiment) -> dict:
+    return {k: str(v) for k, v in asdict(exp).items() if k not in RESUMABLE_CHANGES}
+
+
+def _load_resume_state(exp: Experiment) -> dict:
+    path = checkpoint_path(exp)
+    if not path.is_file():
+        raise ResumeError(f"{path}: no checkpoint to resume from (train without --resume)")
+    try:
+        saved = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # a truncated or foreign file: say which
+        raise ResumeError(f"{path}: not a readable checkpoint ({exc})") from exc
+    state = saved.get("state") if isinstance(saved, dict) else None
+    if state is None:
+        raise ResumeError(f"{path}: holds weights only, no training state (an older trainer wrote it); train from the start")
+    changed = [f"{k}: checkpoint {v!r}, now {_recipe(exp).get(k)!r}" for k, v in state["recipe"].items()
+               if _recipe(exp).get(k) != v]
+    if changed:
+        raise ResumeError(f"{path}: written by another recipe ({'; '.join(changed)})")
+    if state["epoch"] >= exp.epochs:
+        raise ResumeError(f"{path}: already holds all {exp.epochs} epochs; nothing to resume")
+    return state
+
+
+def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
+    """Render the training set if it is missing, train, export ONNX; returns a summary.
+
+    resume: continue from the checkpoint of an interrupted run of the same recipe; the result is
+    the one the uninterrupted run gives (optimizer, EMA, step and data order are restored)."""
     from tqdm import tqdm
 
     torch.manual_seed(exp.seed)
     torch.set_num_threads(exp.threads)
     if not (exp.data_dir / "annotations.json").is_file():
         write_training_set(exp, progress)
+    state = _load_resume_state(exp) if resume else None
     data = PatternDataset(exp.data_dir, exp)
+    order = torch.Generator().manual_seed(exp.seed)  # the data order; part of the resumable state
     loader = torch.utils.data.DataLoader(data, batch_size=exp.batch_size, shuffle=True, num_workers=1, collate_fn=collate,
-                                         drop_last=True, generator=torch.Generator().manual_seed(exp.seed),
-                                         persistent_workers=False)
+                                         drop_last=True, generator=order, persistent_workers=False)
     model = build_model(exp)
     ema = ModelEMA(model, exp.ema_decay)
     opt = torch.optim.AdamW(_param_groups(model, exp.weight_decay), lr=exp.learning_rate)
@@ -310,10 +351,18 @@ def train(exp: Experiment, progress: bool = True) -> dict:
     steps_per_epoch = len(loader)
     total = exp.epochs * steps_per_epoch
     warmup = int(exp.warmup_epochs * steps_per_epoch)
-    step = 0
+    step, first_epoch, minutes_before, history = 0, 0, 0.0, []
+    if state is not None:
+        model.load_state_dict(state["model"])
+        ema.ema.load_state_dict(state["ema"])
+        ema.updates = state["ema_updates"]
+        opt.load_state_dict(state["optimizer"])
+        order.set_state(state["order_rng"])
+        torch.set_rng_state(state["torch_rng"])
+        step, first_epoch, minutes_before, history = state["step"], state["epoch"], state["minutes"], state["history"]
+        log.info("resuming %s after epoch %d/%d", exp.name, first_epoch, exp.epochs)
     started = time.perf_counter()
-    history = []
-    for epoch in range(exp.epochs):
+    for epoch in range(first_epoch, exp.epochs):
         data.epoch = epoch
         data.mosaic = epoch < exp.epochs - exp.no_mosaic_last_epochs
         model.train()
@@ -333,17 +382,24 @@ def train(exp: Experiment, progress: bool = True) -> dict:
             opt.step()
             ema.update(model)
             step += 1
-            sums["loss"] += float(loss)
+            sums["loss"] += loss.item()
             for k, v in parts.items():
                 sums[k] += v
             bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{lr:.2e}")
         means = {k: round(v / steps_per_epoch, 4) for k, v in sums.items()}
-        history.append({"epoch": epoch + 1, **means, "minutes": round((time.perf_counter() - started) / 60, 1)})
+        minutes = minutes_before + (time.perf_counter() - started) / 60
+        history.append({"epoch": epoch + 1, **means, "minutes": round(minutes, 1)})
         log.info("epoch %d/%d %s", epoch + 1, exp.epochs, history[-1])
         if progress:
             tqdm.write(f"epoch {epoch + 1}/{exp.epochs}: {history[-1]}")
-        torch.save({"model": ema.ema.state_dict(), "epoch": epoch + 1}, exp.data_dir / f"{exp.name}-last.pt")
-    minutes = (time.perf_counter() - started) / 60
+        state = {"epoch": epoch + 1, "step": step, "minutes": minutes, "history": history, "recipe": _recipe(exp),
+                 "model": model.state_dict(), "ema": ema.ema.state_dict(), "ema_updates": ema.updates,
+                 "optimizer": opt.state_dict(), "order_rng": order.get_state(), "torch_rng": torch.get_rng_state()}
+        # written beside, then moved: an interruption while saving leaves the previous epoch's file whole
+        path = checkpoint_path(exp)
+        torch.save({"model": ema.ema.state_dict(), "epoch": epoch + 1, "state": state}, path.with_suffix(".tmp"))
+        path.with_suffix(".tmp").replace(path)
+    minutes = minutes_before + (time.perf_counter() - started) / 60
     export_onnx(ema.ema, exp)
     summary = {"experiment": {k: str(v) for k, v in asdict(exp).items()}, "parameters": parameter_count(model),
                "gflops": round(gflops(ema.ema, exp.flops_size), 3), "gflops_input": exp.flops_size,
