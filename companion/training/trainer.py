@@ -337,9 +337,9 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
 
     torch.manual_seed(exp.seed)
     torch.set_num_threads(exp.threads)
+    state = _load_resume_state(exp) if resume else None
     if not (exp.data_dir / "annotations.json").is_file():
         write_training_set(exp, progress)
-    state = _load_resume_state(exp) if resume else None
     data = PatternDataset(exp.data_dir, exp)
     order = torch.Generator().manual_seed(exp.seed)  # the data order; part of the resumable state
     loader = torch.utils.data.DataLoader(data, batch_size=exp.batch_size, shuffle=True, num_workers=1, collate_fn=collate,
