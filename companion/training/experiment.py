@@ -71,7 +71,7 @@ TEST_DIR = REPO / "data" / "pattern_test"
 # recipe: the pair is the controlled comparison; the shipped model has the longer schedule.
 ABLATION_EPOCHS = 2
 EXPERIMENTS = {
-    "ayolox": Experiment("ayolox", epochs=15),
+    "ayolox": Experiment("ayolox", epochs=28, no_mosaic_last_epochs=5, l1_loss=True),
     "ablation-cbam": Experiment("ablation-cbam", epochs=ABLATION_EPOCHS, output=PAD_MODEL_DIR / "ablation" / "cbam.onnx"),
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),
