@@ -319,13 +319,13 @@ def _load_resume_state(exp: Experiment) -> dict:
     state = saved.get("state") if isinstance(saved, dict) else None
     if state is None:
         raise ResumeError(f"{path}: holds weights only, no training state (an older trainer wrote it); train from the start")
-    changed = [f"{k}: checkpoint {v!r}, now {_recipe(exp).get(k)!r}" for k, v in state["recipe"].items()
-               if _recipe(exp).get(k) != v]
+    now = _recipe(exp)
+    changed = [f"{k}: checkpoint {v!r}, now {now.get(k)!r}" for k, v in state["recipe"].items() if now.get(k) != v]
     if changed:
         raise ResumeError(f"{path}: written by another recipe ({'; '.join(changed)})")
     if state["epoch"] >= exp.epochs:
         raise ResumeError(f"{path}: already holds all {exp.epochs} epochs; nothing to resume")
-    return state
+    return {**state, "ema": saved["model"]}
 
 
 def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
@@ -382,22 +382,24 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
             opt.step()
             ema.update(model)
             step += 1
-            sums["loss"] += loss.item()
+            value = loss.item()
+            sums["loss"] += value
             for k, v in parts.items():
                 sums[k] += v
-            bar.set_postfix(loss=f"{float(loss):.3f}", lr=f"{lr:.2e}")
+            bar.set_postfix(loss=f"{value:.3f}", lr=f"{lr:.2e}")
         means = {k: round(v / steps_per_epoch, 4) for k, v in sums.items()}
         minutes = minutes_before + (time.perf_counter() - started) / 60
         history.append({"epoch": epoch + 1, **means, "minutes": round(minutes, 1)})
         log.info("epoch %d/%d %s", epoch + 1, exp.epochs, history[-1])
         if progress:
             tqdm.write(f"epoch {epoch + 1}/{exp.epochs}: {history[-1]}")
-        state = {"epoch": epoch + 1, "step": step, "minutes": minutes, "history": history, "recipe": _recipe(exp),
-                 "model": model.state_dict(), "ema": ema.ema.state_dict(), "ema_updates": ema.updates,
-                 "optimizer": opt.state_dict(), "order_rng": order.get_state(), "torch_rng": torch.get_rng_state()}
+        # the EMA weights are "model" (what an export reads); "state" is the rest of what a resume needs
+        snapshot = {"epoch": epoch + 1, "step": step, "minutes": minutes, "history": history, "recipe": _recipe(exp),
+                    "model": model.state_dict(), "ema_updates": ema.updates, "optimizer": opt.state_dict(),
+                    "order_rng": order.get_state(), "torch_rng": torch.get_rng_state()}
         # written beside, then moved: an interruption while saving leaves the previous epoch's file whole
         path = checkpoint_path(exp)
-        torch.save({"model": ema.ema.state_dict(), "epoch": epoch + 1, "state": state}, path.with_suffix(".tmp"))
+        torch.save({"model": ema.ema.state_dict(), "epoch": epoch + 1, "state": snapshot}, path.with_suffix(".tmp"))
         path.with_suffix(".tmp").replace(path)
     minutes = minutes_before + (time.perf_counter() - started) / 60
     export_onnx(ema.ema, exp)
