@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
 
 from companion.safety.overlap import pad_polygon_ne, polygons_overlap
+
+PHASE_TEXT = re.compile(r"^PL ([a-z_]+): ")
 
 
 @dataclass
@@ -34,6 +37,16 @@ class FlightRecord:
 
     def statustexts(self) -> list[str]:
         return [t[2] for t in self.raw["statustext"]]
+
+    def phase_entries(self) -> list[tuple[float, str]]:
+        """(time, phase) of each transition, from the companion's "PL <phase>: ..." STATUSTEXTs as the
+        autopilot received them: there also when a run ends at its time limit, without a result."""
+        entries = []
+        for t, _severity, text in self.raw["statustext"]:
+            m = PHASE_TEXT.match(text)
+            if m:
+                entries.append((float(t), m.group(1)))
+        return entries
 
     def events(self) -> list[str]:
         return [e[1] for e in self.raw["events"]]

@@ -144,13 +144,12 @@ def test_sim_command_lands_from_20m_within_5cm_prints_its_phases_and_writes_a_fl
 
 
 def _speed_rms_while_centring(out, settle_s=3.0):
-    """RMS horizontal speed in center_descend after it settles (to its end, or the run's end)."""
-    trs = out.result.transitions if out.result else []
-    start = next((t.t for t in trs if t.phase is Phase.CENTER_DESCEND), None)
-    traj = out.record.trajectory()
-    if start is None:  # never got there: judge the whole flight after the approach
-        start = traj[0, 0] + 10.0
-    end = next((t.t for t in trs if t.t > start and t.phase is not Phase.CENTER_DESCEND), traj[-1, 0])
+    """RMS horizontal speed in center_descend after it settles, to its end or the run's end. The phases
+    come from the STATUSTEXTs, which a run stopped at its time limit (no result) also has."""
+    entries = out.record.phase_entries()
+    start = next(t for t, phase in entries if phase == "center_descend")
+    end = next((t for t, phase in entries if t > start and phase != "center_descend"), out.record.trajectory()[-1, 0])
+    assert end - start > settle_s + 2.0, f"only {end - start:.1f} s in center_descend"
     return out.record.horizontal_speed_rms(start + settle_s, end)
 
 
