@@ -279,6 +279,11 @@ class ObstacleDetectorConfig(Strict):
     """Network input side, pixels (a multiple of 32 for a model with a free input size)."""
     classes: tuple[str, ...] = DEFAULT_OBSTACLE_CLASSES
     """Detected classes that count as obstacles (names from the label file)."""
+    print_lookalikes: tuple[str, ...] = ("sports ball",)
+    """Classes the pad's own print is taken for (COCO models see the pattern pad's rings as balls):
+    such a detection whose box is a printed feature the pad detector found in view (an ArUco
+    marker, a small pattern, the outer ring) is the print, not an obstacle. An object lying on a
+    feature hides it from the pad detector, so it still counts."""
     score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.35
     """Detections scoring below this are ignored."""
     rate_hz: Annotated[float, Field(gt=0, le=60)] = 15.0

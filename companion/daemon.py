@@ -64,10 +64,11 @@ def make_obstacle_detector(loaded: LoadedMission):
     model = (base / cfg.model).resolve() if cfg.model else DEFAULT_OBSTACLE_MODEL
     labels_path = (base / cfg.labels).resolve() if cfg.labels else DEFAULT_OBSTACLE_LABELS
     labels = load_labels(Path(labels_path))
-    unknown = [c for c in cfg.classes if c not in labels]
-    if unknown:
-        raise ConfigError(loaded.path, "safety.obstacles.classes", unknown[0],
-                          f"not a class of the model (labels in {labels_path})")
+    for field in ("classes", "print_lookalikes"):
+        unknown = [c for c in getattr(cfg, field) if c not in labels]
+        if unknown:
+            raise ConfigError(loaded.path, f"safety.obstacles.{field}", unknown[0],
+                              f"not a class of the model (labels in {labels_path})")
     threads = min(cfg.threads, len(os.sched_getaffinity(0)))
     return OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=set(cfg.classes),
                         input_size=cfg.input_size)
@@ -102,7 +103,7 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
 
         watchers.append(ObstaclePerception(frames, detector, link.history, GroundProjector(camera, loaded.vehicle.camera_mount),
                                            monitor, pipeline, lambda: ground_down(pipeline), m.safety.margin_m,
-                                           m.safety.obstacles.rate_hz, recorder, active))
+                                           m.safety.obstacles.rate_hz, recorder, active, m.safety.obstacles.print_lookalikes))
     pipeline.start()
     for w in watchers:
         w.start()

@@ -28,7 +28,7 @@ from .estimation.obstacle_tracks import GroundFootprint
 from .perception.pad import PadDetector, PadObservation
 from .safety.monitor import PadLook, PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
-from .safety.overlap import boxes_overlap, footprint_on_ground
+from .safety.overlap import boxes_overlap, footprint_on_ground, printed_feature_under
 from .sensors.frames import FrameSource
 
 log = logging.getLogger(__name__)
@@ -39,6 +39,10 @@ FRAME_WAIT_S = 0.5
 TRACK_ESTABLISHED_HITS = 5
 TRACK_RESET_AFTER_REJECTS = 5
 BORDER_PX = 3.0  # an obstacle box this close to the image border is cut by it
+# An obstacle box this alike (IoU) to a printed feature the pad detector found is that print...
+PRINT_MATCH_IOU = 0.5
+# ...in a pad frame captured at most this far apart (the vehicle barely moves meanwhile).
+PRINT_MATCH_MAX_DT_S = 0.3
 
 
 class PerceptionPipeline:
@@ -204,10 +208,11 @@ class ObstaclePerception:
 
     def __init__(self, frames: FrameSource, detector, history: StateHistory, projector: GroundProjector,
                  monitor: PadSafetyMonitor, pad: PerceptionPipeline, ground_down_m, margin_m: float,
-                 rate_hz: float, recorder=None, active=None):
+                 rate_hz: float, recorder=None, active=None, print_lookalikes=()):
         """ground_down_m(): the local down coordinate of the ground at the pad, or None.
         active(): whether obstacles matter now (not while flying to the pad): the detector
-        idles otherwise, leaving the core to the control loop."""
+        idles otherwise, leaving the core to the control loop. print_lookalikes: the classes
+        that a detection of the pad's own print may come as (safety.obstacles.print_lookalikes)."""
         self.frames = frames
         self.detector = detector
         self.history = history
@@ -221,6 +226,8 @@ class ObstaclePerception:
         self.active = active or (lambda: True)
         self.error: BaseException | None = None
         self.frames_processed = 0
+        self.print_lookalikes = frozenset(print_lookalikes)
+        self.print_detections = 0  # detections set aside as the pad's own print
         self._task: asyncio.Task | None = None
 
     def start(self) -> None:
@@ -235,7 +242,7 @@ class ObstaclePerception:
                 pass
 
     def process(self, image: np.ndarray, stamp: float) -> None:
-        detections = self.detector.detect(image, stamp)
+        detections, printed = self._without_the_print(self.detector.detect(image, stamp), stamp)
         self.frames_processed += 1
         pose = self.history.pose_at(stamp)
         ground = self.ground_down_m()
@@ -256,10 +263,27 @@ class ObstaclePerception:
             elif self._over_pad_in_image(d.box, pose, ground):
                 image_hits.append(d.label)
         tracks = self.monitor.add_detections(stamp, footprints, in_view, image_hits)
-        if self.recorder is not None and (detections or tracks):
+        if self.recorder is not None and (detections or tracks or printed):
             self.recorder.obstacles(stamp, [(d.label, round(d.score, 2), [round(v, 1) for v in d.box]) for d in detections],
                                     [(t.id, t.label, [round(float(v), 2) for v in t.position_ne],
-                                      [round(float(v), 2) for v in t.velocity_ne]) for t in tracks])
+                                      [round(float(v), 2) for v in t.velocity_ne]) for t in tracks],
+                                    [(d.label, round(d.score, 2), [round(v, 1) for v in d.box]) for d in printed])
+
+    def _without_the_print(self, detections: list, stamp: float) -> tuple[list, list]:
+        """(obstacles, detections that are the pad's own print): a detection of a print-lookalike
+        class whose box is a printed feature the pad detector found in a frame of about the same time."""
+        obs = self.pad.last_observation
+        if obs is None or not obs.feature_boxes_px or abs(obs.timestamp - stamp) > PRINT_MATCH_MAX_DT_S:
+            return detections, []
+        kept, printed = [], []
+        for d in detections:
+            is_print = d.label in self.print_lookalikes and \
+                printed_feature_under(d.box, obs.feature_boxes_px, PRINT_MATCH_IOU) is not None
+            (printed if is_print else kept).append(d)
+        if printed:
+            self.print_detections += len(printed)
+            log.debug("%d detection(s) are the pad's print: %s", len(printed), [d.label for d in printed])
+        return kept, printed
 
     def _at_border(self, box) -> bool:
         cam = self.projector.camera

@@ -68,11 +68,11 @@ class FlightRecorder:
             obj["pad"] = [round(float(v), 3) for v in estimate.position_ned]
         self._write(obj)
 
-    def obstacles(self, capture_t: float, detections: list, tracks: list) -> None:
-        """One obstacle-detector frame: (label, score, box px) detections and confirmed
-        (id, label, north/east, velocity) tracks."""
+    def obstacles(self, capture_t: float, detections: list, tracks: list, printed: list = ()) -> None:
+        """One obstacle-detector frame: (label, score, box px) detections, confirmed
+        (id, label, north/east, velocity) tracks, and the detections that were the pad's print."""
         self._write({"kind": "obstacles", "t": time.monotonic(), "capture_t": capture_t,
-                     "detections": detections, "tracks": tracks})
+                     "detections": detections, "tracks": tracks, "printed": list(printed)})
 
     def event(self, kind: str, text: str, **extra) -> None:
         self._write({"kind": "event", "t": time.monotonic(), "event": kind, "text": text, **extra})

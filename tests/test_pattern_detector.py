@@ -1,6 +1,7 @@
 """The shipped pattern-pad model (real onnxruntime) with seed 000's positioning, on rendered
 frames whose truth is known: the simulator's 1280x720 camera and the synthetic-data renderer."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -96,3 +97,53 @@ def test_a_bad_model_file_is_named(tmp_path):
     with pytest.raises(ModelFileError, match="pad.onnx"):
         PatternPadDetector(PAD, CameraModel.from_config(CameraConfig(image_size=(640, 480),
                                                                     camera_matrix=((500, 0, 320), (0, 500, 240), (0, 0, 1)))), bad)
+
+
+def _watch_with(detector, pad_pipeline, boxes):
+    from types import SimpleNamespace
+
+    from companion.config import SafetyConfig
+    from companion.estimation.ground import GroundProjector
+    from companion.perception.onnx_models import Detection
+    from companion.pipeline import ObstaclePerception
+    from companion.safety.monitor import PadLook, PadSafetyMonitor
+
+    monitor = PadSafetyMonitor(SafetyConfig(), PAD.size_m, lambda: (np.zeros(2), 0.0), detector_expected=True)
+    monitor.add_look(PadLook(5.0, True, 120.0))  # the pad seen clear in this frame
+    obstacles = SimpleNamespace(detect=lambda img, t: [Detection(b, 0.37, 0, label) for label, b in boxes])
+    history = SimpleNamespace(pose_at=lambda t: None)  # judged in the image, against the pad's box
+    watch = ObstaclePerception(None, obstacles, history, GroundProjector(CAMERA, MOUNT), monitor, pad_pipeline,
+                               lambda: None, 0.5, 15.0, print_lookalikes=MISSION.mission.safety.obstacles.print_lookalikes)
+    return watch, monitor
+
+
+@pytest.mark.parametrize("height", [16.0, 3.0])
+def test_a_ball_that_is_the_pads_own_print_is_no_obstacle_but_a_person_there_or_a_ball_beside_it_is(detector, height):
+    """In flight, NanoDet took the outer ring seen from 14-18 m for a sports ball on the pad and
+    held the landing. Boxes from the real pad detector on a rendered frame: a ball detected on a
+    printed feature it found is the print; a person there, or a ball where nothing is printed, is not."""
+    from types import SimpleNamespace
+
+    img, pose, gravity = _view(height, 0.0, 0.0, 0.0, 0.0, 0.0)
+    detector.window = None
+    detector.detect(img, 5.0, gravity)
+    obs = detector.detect(img, 5.0, gravity)
+    assert obs is not None and obs.feature_boxes_px
+    feature = obs.feature_boxes_px[0]  # the ring from high up; the apex pattern close up
+    w = feature[2] - feature[0]
+    assert (obs.heading_known, 0 in obs.features_seen) == ((True, True) if height < 10 else (False, False))
+    nudged = (feature[0] + 0.08 * w, feature[1] - 0.05 * w, feature[2] + 0.1 * w, feature[3])  # the detector's own box
+    pad = SimpleNamespace(last_observation=obs)
+    ball = 0.3 * w
+    beside = (obs.box_px[2] - ball, obs.box_px[3] - ball, obs.box_px[2], obs.box_px[3])  # a pad corner: nothing printed
+    cases = [([("sports ball", nudged)], False), ([("person", nudged)], True), ([("sports ball", beside)], True)]
+    for boxes, holds in cases:
+        watch, monitor = _watch_with(detector, pad, boxes)
+        watch.process(img, 5.0)
+        assert monitor.assess(5.0, height).hold is holds, (boxes, obs.feature_boxes_px)
+        assert watch.print_detections == (0 if holds else 1)
+    # A pad look from another moment says nothing about this frame.
+    stale = SimpleNamespace(last_observation=dataclasses.replace(obs, timestamp=5.0 - 1.0))
+    watch, monitor = _watch_with(detector, stale, [("sports ball", nudged)])
+    watch.process(img, 5.0)
+    assert monitor.assess(5.0, height).hold

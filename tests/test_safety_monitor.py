@@ -168,7 +168,8 @@ def test_a_detection_that_cannot_be_put_on_the_ground_is_judged_in_the_image(dem
 
     cam = CameraModel.from_config(demo_mission.camera)
     m = monitor()
-    pad = SimpleNamespace(last_observation=SimpleNamespace(box_px=(600, 300, 700, 400), range_m=5.0))
+    pad = SimpleNamespace(last_observation=SimpleNamespace(box_px=(600, 300, 700, 400), range_m=5.0, timestamp=1.0,
+                                                           feature_boxes_px=()))
     history = SimpleNamespace(pose_at=lambda t: None)  # no vehicle pose for this frame
     boxes = [(650, 380, 720, 460)]  # overlaps the pad's box in the image
     detector = SimpleNamespace(detect=lambda img, t: [Detection(b, 0.8, 0, "person") for b in boxes])

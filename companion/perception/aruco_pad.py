@@ -68,6 +68,8 @@ class ArucoPadDetector:
             quality=quality,
             image_points=img,
             object_points=obj,
+            feature_boxes_px=tuple((float(c[:, 0].min()), float(c[:, 1].min()), float(c[:, 0].max()), float(c[:, 1].max()))
+                                   for c in (markers[i] for i in ids)),
         )
 
     def _expected(self, rvec, tvec) -> tuple[int, ...]:

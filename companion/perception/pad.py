@@ -27,6 +27,9 @@ class PadObservation:
     image_points: np.ndarray  # (N, 2) pixels of the seen features (as detected, distorted)
     object_points: np.ndarray  # (N, 3) the same features in the pad frame, metres
     heading_known: bool = True  # False: the pad's yaw is not seen (the pattern pad from high up)
+    # Image boxes (x1, y1, x2, y2) of the printed features found (ArUco markers, small patterns):
+    # the print that an obstacle detector may take for an object.
+    feature_boxes_px: tuple[tuple[float, float, float, float], ...] = ()
 
     @property
     def range_m(self) -> float:

@@ -118,8 +118,10 @@ class PatternPoseSolver:
         seen_boxes = [markers[named[i]] for i in ids] + ([best_pad_box(pads)] if pads else [])
         box = (min(b.x1 for b in seen_boxes), min(b.y1 for b in seen_boxes), max(b.x2 for b in seen_boxes), max(b.y2 for b in seen_boxes))
         quality = min(1.0, len(ids) / 6.0) * float(np.exp(-err / 2.0))
+        features = tuple((b.x1, b.y1, b.x2, b.y2) for b in seen_boxes)
         return PadObservation(t, rot, tvec.reshape(3), box, tuple(ids) + ((OUTER_FEATURE,) if pads else ()),
-                              self._expected(rvec, tvec), err, quality, img, self._marker_obj[ids], heading_known=True)
+                              self._expected(rvec, tvec), err, quality, img, self._marker_obj[ids], heading_known=True,
+                              feature_boxes_px=features)
 
     def _solve(self, named: dict[int, int], markers: list[Box], gravity_cam):
         """With the attitude known, the level-pad pose (4 unknowns); without, planar PnP."""
@@ -148,8 +150,9 @@ class PatternPoseSolver:
         x /= np.linalg.norm(x)
         rot = np.column_stack([x, np.cross(down, x), down])
         pts = np.array([box.centre])
-        return PadObservation(t, rot, ray * rng, (box.x1, box.y1, box.x2, box.y2), (OUTER_FEATURE,), (), 0.0,
-                              HIGH_ALTITUDE_QUALITY * box.score, pts, np.zeros((1, 3)), heading_known=False)
+        corners = (box.x1, box.y1, box.x2, box.y2)
+        return PadObservation(t, rot, ray * rng, corners, (OUTER_FEATURE,), (), 0.0, HIGH_ALTITUDE_QUALITY * box.score, pts,
+                              np.zeros((1, 3)), heading_known=False, feature_boxes_px=(corners,))
 
     def _expected(self, rvec, tvec) -> tuple[int, ...]:
         proj = self.camera.project(self._marker_obj, rvec, tvec)

@@ -36,6 +36,27 @@ def boxes_overlap(pad: Box, obstacle: Box, margin: float = 0.0) -> bool:
     return a1 < x2 and x1 < a2 and b1 < y2 and y1 < b2
 
 
+def box_iou(a: Box, b: Box) -> float:
+    """Intersection over union of two image boxes."""
+    iw = min(a[2], b[2]) - max(a[0], b[0])
+    ih = min(a[3], b[3]) - max(a[1], b[1])
+    if iw <= 0 or ih <= 0:
+        return 0.0
+    inter = iw * ih
+    return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
+
+
+def printed_feature_under(obstacle: Box, feature_boxes, min_iou: float) -> Box | None:
+    """The pad's own printed feature (a small pattern, an ArUco marker) that an obstacle box is,
+    or None. A COCO detector takes the pattern pad's ringed circles for balls. The pad
+    detector having found that feature there means its print is in view, uncovered: an object
+    lying on it would hide it, and one beside it cannot fill the same box."""
+    for f in feature_boxes:
+        if box_iou(obstacle, f) >= min_iou:
+            return f
+    return None
+
+
 def pad_polygon_ne(centre_ne, heading_rad: float, size_m: float, margin_m: float = 0.0) -> np.ndarray:
     """The pad square grown by the margin, as 4 (north, east) corners."""
     h = size_m / 2 + margin_m
