@@ -648,7 +648,7 @@ def evaluate_models(task, models, test_dir, threads, json_out, score):
     from pathlib import Path
 
     from .training.evaluation import evaluate, format_table
-    from .training.experiment import EXPERIMENTS, TEST_DIR, TEST_IMAGES, TEST_SEED
+    from .training.experiment import EXPERIMENTS, STAGES, TEST_DIR, TEST_IMAGES, TEST_SEED
     from .training.synthetic import HARD_CONDITIONS, write_dataset
 
     if task == "drone":
@@ -664,7 +664,7 @@ def evaluate_models(task, models, test_dir, threads, json_out, score):
             named = [(Path(m).stem, Path(m)) for m in models]
             _require_files([p for _, p in named])
         else:
-            pattern = [e for e in EXPERIMENTS.values() if e.task == "pattern"]
+            pattern = [e for e in EXPERIMENTS.values() if e.task == "pattern" and e.name not in STAGES]
             named = [(e.name, e.output) for e in pattern if e.output.is_file()]
             for e in pattern:
                 if not e.output.is_file():

@@ -48,6 +48,9 @@ class Experiment:
     data_dir: Path = REPO / "data" / "pattern_train"
     output: Path = field(default=PAD_MODEL_DIR / "pattern-ayolox.onnx")
     quantized: Path | None = None  # the INT8 model (`companion quantize`), if the experiment has one
+    # A fine-tuning stage: start from the final EMA weights of this experiment (trained first when
+    # its checkpoint is missing or unfinished) instead of from random weights.
+    init_from: str | None = None
     calibration_images: int = 100
 
 
@@ -69,15 +72,20 @@ TEST_DIR = REPO / "data" / "pattern_test"
 
 # The shipped model, and seed 000's Table 4 ablation (CBAM on / off) as a pair with one shorter
 # recipe: the pair is the controlled comparison; the shipped model has the longer schedule.
+# The shipped model is trained in two stages. ayolox-base: 28 epochs on 256 px windows (cheap
+# steps; mosaic off and the L1 box loss for the last 5). ayolox: 4 epochs from those weights on
+# whole 320 px scenes, the exported input: a pad that fills the view is seen whole only there
+# (the base alone is weakest on large pads; they come out better at a 288 px input).
 ABLATION_EPOCHS = 2
 EXPERIMENTS = {
-    "ayolox": Experiment("ayolox", epochs=28, no_mosaic_last_epochs=5, l1_loss=True),
+    "ayolox-base": Experiment("ayolox-base", epochs=28, no_mosaic_last_epochs=5, l1_loss=True,
+                              output=REPO / "data" / "pattern_train" / "ayolox-base.onnx"),
+    "ayolox": Experiment("ayolox", init_from="ayolox-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
+                         learning_rate=1e-3, warmup_epochs=0.05, train_size=320),
     "ablation-cbam": Experiment("ablation-cbam", epochs=ABLATION_EPOCHS, output=PAD_MODEL_DIR / "ablation" / "cbam.onnx"),
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),
 }
-
-
 # The ground observer's drone detector (seed 002 Table 3): the three variants with one recipe,
 # so that the comparison is controlled. Trained on 320 px windows of the 1280x960 frame (the
 # same pixel scale), run on whole frames letterboxed to 1280: GFLOPs are counted at 1280.
@@ -99,3 +107,6 @@ def _drone(variant: str) -> Experiment:
 
 EXPERIMENTS.update({e.name: e for e in (_drone("silu"), _drone("relu"), _drone("ghost"))})
 DRONE_EXPERIMENTS = ("drone-silu", "drone-relu", "drone-ghost")
+
+# Stages that other experiments start from: trained on the way, not shipped or evaluated by default.
+STAGES = {e.init_from for e in EXPERIMENTS.values() if e.init_from}

@@ -12,7 +12,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import cv2
@@ -297,6 +297,9 @@ class ResumeError(ValueError):
 
 # Recipe fields that do not change the result, so a run may resume with others.
 RESUMABLE_CHANGES = ("threads",)
+# Fields that name a run and where it is written, not what it learns: a stage's checkpoint counts
+# as that stage's whatever they say (it may have been trained under another name).
+NAMING_FIELDS = ("name", "output", "quantized")
 
 
 def checkpoint_path(exp: Experiment) -> Path:
@@ -328,16 +331,44 @@ def _load_resume_state(exp: Experiment) -> dict:
     return {**state, "ema": saved["model"]}
 
 
+def _stage_weights(exp: Experiment, progress: bool) -> tuple[dict, float]:
+    """The final EMA weights of exp.init_from, and the minutes they took: from its checkpoint when
+    that holds the whole recipe, else trained (resumed, when it stopped part-way) first."""
+    from .experiment import EXPERIMENTS
+
+    if exp.init_from not in EXPERIMENTS:
+        raise ResumeError(f"{exp.name}: init_from {exp.init_from!r} is not an experiment (known: {', '.join(EXPERIMENTS)})")
+    parent = replace(EXPERIMENTS[exp.init_from], threads=exp.threads)
+    path = checkpoint_path(parent)
+    saved = torch.load(path, map_location="cpu", weights_only=False) if path.is_file() else None
+    state = saved.get("state") if isinstance(saved, dict) else None
+    if state is not None:
+        want = {k: v for k, v in _recipe(parent).items() if k not in NAMING_FIELDS}
+        changed = [k for k, v in state["recipe"].items() if k not in NAMING_FIELDS and want.get(k) != v]
+        if changed:
+            raise ResumeError(f"{path}: not a checkpoint of the {parent.name} recipe (differs in {', '.join(changed)}); "
+                              "delete it to train that stage again")
+        if state["epoch"] >= parent.epochs:
+            log.info("%s starts from %s (%d epochs, %.1f min)", exp.name, path, state["epoch"], state["minutes"])
+            return saved["model"], float(state["minutes"])
+    log.info("%s starts from %s: training that stage first", exp.name, parent.name)
+    summary = train(parent, progress, resume=state is not None)
+    saved = torch.load(path, map_location="cpu", weights_only=False)
+    return saved["model"], float(summary["training_minutes"])
+
+
 def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
     """Render the training set if it is missing, train, export ONNX; returns a summary.
 
     resume: continue from the checkpoint of an interrupted run of the same recipe; the result is
-    the one the uninterrupted run gives (optimizer, EMA, step and data order are restored)."""
+    the one the uninterrupted run gives (optimizer, EMA, step and data order are restored).
+    A fine-tuning stage (exp.init_from) starts from that experiment's weights; its time counts in."""
     from tqdm import tqdm
 
-    torch.manual_seed(exp.seed)
     torch.set_num_threads(exp.threads)
     state = _load_resume_state(exp) if resume else None
+    initial, stage_minutes = _stage_weights(exp, progress) if exp.init_from else (None, 0.0)
+    torch.manual_seed(exp.seed)
     if not (exp.data_dir / "annotations.json").is_file():
         write_training_set(exp, progress)
     data = PatternDataset(exp.data_dir, exp)
@@ -345,6 +376,8 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
     loader = torch.utils.data.DataLoader(data, batch_size=exp.batch_size, shuffle=True, num_workers=1, collate_fn=collate,
                                          drop_last=True, generator=order, persistent_workers=False)
     model = build_model(exp)
+    if initial is not None:
+        model.load_state_dict(initial)
     ema = ModelEMA(model, exp.ema_decay)
     opt = torch.optim.AdamW(_param_groups(model, exp.weight_decay), lr=exp.learning_rate)
     cells, strides = grids(exp.train_size)
@@ -405,8 +438,10 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
     export_onnx(ema.ema, exp)
     summary = {"experiment": {k: str(v) for k, v in asdict(exp).items()}, "parameters": parameter_count(model),
                "gflops": round(gflops(ema.ema, exp.flops_size), 3), "gflops_input": exp.flops_size,
-               "training_minutes": round(minutes, 1),
+               "training_minutes": round(stage_minutes + minutes, 1),
                "history": history, "torch": torch.__version__}
+    if exp.init_from:
+        summary["stages"] = {exp.init_from: round(stage_minutes, 1), exp.name: round(minutes, 1)}
     exp.output.with_suffix(".json").write_text(json.dumps(summary, indent=1))
     write_provenance(exp, summary)
     return summary
@@ -447,7 +482,11 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f" training windows, CBAM {'on' if exp.attention else 'off'}, seed {exp.seed}.",
         *([(f"- Network: variant `{exp.variant}` (seed 002 Table 3), backbone widths {exp.widths}, neck/head width"
             f" {exp.neck_width}, classes {exp.classes}.")] if exp.task != "pattern" else []),
-        f"- Training time: {summary['training_minutes']} min; last epoch's mean loss {last.get('loss')}.",
+        *([f"- Fine-tuned from `companion train --exp {exp.init_from}` (trained first by this command when missing);"
+           f" learning rate {exp.learning_rate} here."] if exp.init_from else []),
+        f"- Training time: {summary['training_minutes']} min"
+        f"{' (' + ', '.join(f'{k} {v} min' for k, v in summary['stages'].items()) + ')' if 'stages' in summary else ''};"
+        f" last epoch's mean loss {last.get('loss')}.",
         f"- Full record: `{exp.output.with_suffix('.json').name}` (per-epoch losses and times).",
         "- Licence: the project's (MIT); the weights derive from no third-party model.",
         "",
