@@ -37,7 +37,7 @@ def test_a_camera_looking_straight_up_has_north_at_the_image_top_and_west_at_its
     assert math.degrees(math.atan2(axis[1], axis[0])) == pytest.approx(90.0)
 
 
-@pytest.mark.parametrize("height_m, tolerance", [(8.0, 0.03), (25.0, 0.04), (55.0, 0.08)])
+@pytest.mark.parametrize("height_m, tolerance", [(8.0, 0.03), (25.0, 0.04), (45.0, 0.05), (55.0, 0.05)])
 def test_the_height_comes_from_the_silhouette_anywhere_in_a_tilted_distorted_view(height_m, tolerance):
     cam = CameraModel.from_config(load_camera(GROUND_CAMERA))
     rot = rot_ned_from_sky_camera(80.0, 200.0)  # leaning 10 degrees off vertical
@@ -58,6 +58,19 @@ def test_the_height_comes_from_the_silhouette_anywhere_in_a_tilted_distorted_vie
             assert np.hypot(*(m.offset_ned[:2] - pos[:2])) < 0.02 * height_m
         assert len(errors) >= 3
         assert max(errors) < tolerance, errors
+
+
+def test_the_enclosing_circle_is_exact_on_the_level_planes_small_coordinates():
+    # A far drone's outline on the plane one metre above the camera: 0.01 across, 0.2 off axis.
+    # OpenCV alone returned radii up to 3x too small there (the 207 % height in the observer table).
+    from companion.observer.measure import enclosing_circle
+
+    rng = np.random.default_rng(2)
+    for centre, radius in [((0.12, -0.15), 0.005), ((-0.2, 0.03), 0.0021), ((3.0, 1.0), 0.8)]:
+        a = rng.uniform(0, 2 * math.pi, 40)
+        pts = np.column_stack([centre[0] + radius * np.cos(a), centre[1] + radius * np.sin(a)])
+        (x, y), r = enclosing_circle(pts, 1108.5)
+        assert r == pytest.approx(radius, rel=0.01) and math.hypot(x - centre[0], y - centre[1]) < 0.01 * radius
 
 
 @pytest.mark.parametrize("part", ["quadrant", "left half", "centre third"])

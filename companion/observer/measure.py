@@ -139,6 +139,17 @@ def on_level_plane(camera: CameraModel, rot_ned_from_cam: np.ndarray, pixels: np
     return rays[:, :2] / up[:, None]
 
 
+def enclosing_circle(points: np.ndarray, scale: float) -> tuple[tuple[float, float], float]:
+    """The smallest circle around (N, 2) points: ((x, y), radius). OpenCV computes it in float32
+    with tolerances made for pixels; on the level plane's small coordinates (a 10 px drone spans
+    0.01 there, 0.1 off centre) it returned circles up to three times too small, and the drone
+    that much too high. So it runs on the points centred and scaled by `scale` (the focal length:
+    back to about pixels)."""
+    centre = points.mean(axis=0)
+    (x, y), r = cv2.minEnclosingCircle(((points - centre) * scale).astype(np.float32))
+    return (float(centre[0] + x / scale), float(centre[1] + y / scale)), float(r) / scale
+
+
 def measure(camera: CameraModel, rot_ned_from_cam: np.ndarray, grey: np.ndarray, box, t: float,
             width_m: float, score: float = 1.0) -> AirMeasurement | None:
     """A drone's offset from the camera, from its silhouette (or, failing that, its box); None
@@ -153,7 +164,7 @@ def measure(camera: CameraModel, rot_ned_from_cam: np.ndarray, grey: np.ndarray,
     plane = on_level_plane(camera, rot_ned_from_cam, outline)
     if plane is None:
         return None
-    (cn, ce), radius = cv2.minEnclosingCircle(plane.astype(np.float32))
+    (cn, ce), radius = enclosing_circle(plane, camera.fx)
     if radius <= 0:
         return None
     height = width_m / (2.0 * radius)
