@@ -625,7 +625,7 @@ def train(exp_name, epochs, threads, resume):
     try:
         summary = run_training(exp, resume=resume)
     except ResumeError as exc:
-        click.echo(f"error: cannot resume: {exc}", err=True)
+        click.echo(f"error: {exc}", err=True)  # the checkpoint named, and why it cannot be used
         sys.exit(2)
     click.echo(f"wrote {exp.output} ({summary['parameters']} parameters, {summary['training_minutes']} min)")
 

@@ -28,7 +28,7 @@ from .estimation.obstacle_tracks import GroundFootprint
 from .perception.pad import PadDetector, PadObservation
 from .safety.monitor import PadLook, PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
-from .safety.overlap import boxes_overlap, footprint_on_ground, printed_feature_under
+from .safety.overlap import boxes_overlap, footprint_on_ground, is_printed_feature
 from .sensors.frames import FrameSource
 
 log = logging.getLogger(__name__)
@@ -264,10 +264,12 @@ class ObstaclePerception:
                 image_hits.append(d.label)
         tracks = self.monitor.add_detections(stamp, footprints, in_view, image_hits)
         if self.recorder is not None and (detections or tracks or printed):
-            self.recorder.obstacles(stamp, [(d.label, round(d.score, 2), [round(v, 1) for v in d.box]) for d in detections],
-                                    [(t.id, t.label, [round(float(v), 2) for v in t.position_ne],
-                                      [round(float(v), 2) for v in t.velocity_ne]) for t in tracks],
-                                    [(d.label, round(d.score, 2), [round(v, 1) for v in d.box]) for d in printed])
+            def logged(dets):
+                return [(d.label, round(d.score, 2), [round(v, 1) for v in d.box]) for d in dets]
+
+            self.recorder.obstacles(stamp, logged(detections), [(t.id, t.label, [round(float(v), 2) for v in t.position_ne],
+                                                               [round(float(v), 2) for v in t.velocity_ne]) for t in tracks],
+                                    logged(printed))
 
     def _without_the_print(self, detections: list, stamp: float) -> tuple[list, list]:
         """(obstacles, detections that are the pad's own print): a detection of a print-lookalike
@@ -277,8 +279,7 @@ class ObstaclePerception:
             return detections, []
         kept, printed = [], []
         for d in detections:
-            is_print = d.label in self.print_lookalikes and \
-                printed_feature_under(d.box, obs.feature_boxes_px, PRINT_MATCH_IOU) is not None
+            is_print = d.label in self.print_lookalikes and is_printed_feature(d.box, obs.feature_boxes_px, PRINT_MATCH_IOU)
             (printed if is_print else kept).append(d)
         if printed:
             self.print_detections += len(printed)

@@ -46,15 +46,12 @@ def box_iou(a: Box, b: Box) -> float:
     return inter / ((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter)
 
 
-def printed_feature_under(obstacle: Box, feature_boxes, min_iou: float) -> Box | None:
-    """The pad's own printed feature (a small pattern, an ArUco marker) that an obstacle box is,
-    or None. A COCO detector takes the pattern pad's ringed circles for balls. The pad
-    detector having found that feature there means its print is in view, uncovered: an object
-    lying on it would hide it, and one beside it cannot fill the same box."""
-    for f in feature_boxes:
-        if box_iou(obstacle, f) >= min_iou:
-            return f
-    return None
+def is_printed_feature(obstacle: Box, feature_boxes, min_iou: float) -> bool:
+    """Whether an obstacle box is one of the pad's own printed features (a small pattern, an
+    ArUco marker, the outer ring). A COCO detector takes the pattern pad's ringed circles for
+    balls. The pad detector having found that feature there means its print is in view,
+    uncovered: an object lying on it would hide it, and one beside it cannot fill the same box."""
+    return any(box_iou(obstacle, f) >= min_iou for f in feature_boxes)
 
 
 def pad_polygon_ne(centre_ne, heading_rad: float, size_m: float, margin_m: float = 0.0) -> np.ndarray:

@@ -311,19 +311,28 @@ def _recipe(exp: Experiment) -> dict:
     return {k: str(v) for k, v in asdict(exp).items() if k not in RESUMABLE_CHANGES}
 
 
-def _load_resume_state(exp: Experiment) -> dict:
-    path = checkpoint_path(exp)
-    if not path.is_file():
-        raise ResumeError(f"{path}: no checkpoint to resume from (train without --resume)")
+def _read_checkpoint(path: Path) -> tuple[dict, dict | None]:
+    """(the saved dict, its training state or None for a weights-only file)."""
     try:
         saved = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # a truncated or foreign file: say which
         raise ResumeError(f"{path}: not a readable checkpoint ({exc})") from exc
-    state = saved.get("state") if isinstance(saved, dict) else None
+    return saved, saved.get("state") if isinstance(saved, dict) else None
+
+
+def _recipe_changes(saved_recipe: dict, exp: Experiment, ignore: tuple[str, ...] = ()) -> list[str]:
+    now = _recipe(exp)
+    return [f"{k}: checkpoint {v!r}, now {now.get(k)!r}" for k, v in saved_recipe.items() if k not in ignore and now.get(k) != v]
+
+
+def _load_resume_state(exp: Experiment) -> dict:
+    path = checkpoint_path(exp)
+    if not path.is_file():
+        raise ResumeError(f"{path}: no checkpoint to resume from (train without --resume)")
+    saved, state = _read_checkpoint(path)
     if state is None:
         raise ResumeError(f"{path}: holds weights only, no training state (an older trainer wrote it); train from the start")
-    now = _recipe(exp)
-    changed = [f"{k}: checkpoint {v!r}, now {now.get(k)!r}" for k, v in state["recipe"].items() if now.get(k) != v]
+    changed = _recipe_changes(state["recipe"], exp)
     if changed:
         raise ResumeError(f"{path}: written by another recipe ({'; '.join(changed)})")
     if state["epoch"] >= exp.epochs:
@@ -340,21 +349,18 @@ def _stage_weights(exp: Experiment, progress: bool) -> tuple[dict, float]:
         raise ResumeError(f"{exp.name}: init_from {exp.init_from!r} is not an experiment (known: {', '.join(EXPERIMENTS)})")
     parent = replace(EXPERIMENTS[exp.init_from], threads=exp.threads)
     path = checkpoint_path(parent)
-    saved = torch.load(path, map_location="cpu", weights_only=False) if path.is_file() else None
-    state = saved.get("state") if isinstance(saved, dict) else None
+    saved, state = _read_checkpoint(path) if path.is_file() else (None, None)
     if state is not None:
-        want = {k: v for k, v in _recipe(parent).items() if k not in NAMING_FIELDS}
-        changed = [k for k, v in state["recipe"].items() if k not in NAMING_FIELDS and want.get(k) != v]
+        changed = _recipe_changes(state["recipe"], parent, ignore=NAMING_FIELDS)
         if changed:
-            raise ResumeError(f"{path}: not a checkpoint of the {parent.name} recipe (differs in {', '.join(changed)}); "
+            raise ResumeError(f"{path}: not a checkpoint of the {parent.name} recipe ({'; '.join(changed)}); "
                               "delete it to train that stage again")
         if state["epoch"] >= parent.epochs:
             log.info("%s starts from %s (%d epochs, %.1f min)", exp.name, path, state["epoch"], state["minutes"])
             return saved["model"], float(state["minutes"])
     log.info("%s starts from %s: training that stage first", exp.name, parent.name)
     summary = train(parent, progress, resume=state is not None)
-    saved = torch.load(path, map_location="cpu", weights_only=False)
-    return saved["model"], float(summary["training_minutes"])
+    return _read_checkpoint(path)[0]["model"], float(summary["training_minutes"])
 
 
 def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
