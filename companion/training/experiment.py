@@ -45,6 +45,14 @@ class Experiment:
     train_seed: int = 1
     seed: int = 0
     threads: int = 2
+    # CPU speed-ups (off for the recipes trained before them, so that those rebuild as trained):
+    # channels_last: NHWC tensors, for which oneDNN has faster convolution kernels (the same
+    # arithmetic, in another order); bf16: the network's forward pass in bfloat16 under autocast
+    # (weights, optimizer, EMA and loss stay float32), fast on CPUs with AMX or AVX512-BF16 and
+    # emulated, slowly, elsewhere. Both: forward + backward of 32 images at 256 px, 0.86 -> 0.41 s
+    # on this project's 2-core Xeon (AMX).
+    channels_last: bool = False
+    bf16: bool = False
     data_dir: Path = REPO / "data" / "pattern_train"
     output: Path = field(default=PAD_MODEL_DIR / "pattern-ayolox.onnx")
     quantized: Path | None = None  # the INT8 model (`companion quantize`), if the experiment has one

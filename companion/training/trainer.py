@@ -62,7 +62,8 @@ class PatternDataset(torch.utils.data.Dataset):
         img = cv2.imread(str(self.dir / "images" / self.files[i]), cv2.IMREAD_COLOR)
         if img.shape[0] != self.size:
             f = self.size / img.shape[0]
-            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_AREA)
+            # enlarged as the detector's letterbox enlarges a window (linear), reduced by area
+            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_LINEAR if f > 1 else cv2.INTER_AREA)
         else:
             f = 1.0
         lab = np.array(self.labels[i], np.float32).reshape(-1, 6)
@@ -379,11 +380,16 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
         write_training_set(exp, progress)
     data = PatternDataset(exp.data_dir, exp)
     order = torch.Generator().manual_seed(exp.seed)  # the data order; part of the resumable state
-    loader = torch.utils.data.DataLoader(data, batch_size=exp.batch_size, shuffle=True, num_workers=1, collate_fn=collate,
+    # Batches are made in this process: on two cores a loader process stalls both of torch's threads
+    # (a step took 0.76 s with one, 0.56 s without). The augmentation is seeded per image, so the
+    # batches are the same either way.
+    loader = torch.utils.data.DataLoader(data, batch_size=exp.batch_size, shuffle=True, num_workers=0, collate_fn=collate,
                                          drop_last=True, generator=order, persistent_workers=False)
     model = build_model(exp)
     if initial is not None:
         model.load_state_dict(initial)
+    if exp.channels_last:
+        model = model.to(memory_format=torch.channels_last)
     ema = ModelEMA(model, exp.ema_decay)
     opt = torch.optim.AdamW(_param_groups(model, exp.weight_decay), lr=exp.learning_rate)
     cells, strides = grids(exp.train_size)
@@ -413,8 +419,10 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
                                       0.5 * (1 + math.cos(math.pi * (step - warmup) / max(total - warmup, 1))) * 0.95 + 0.05)
             for g in opt.param_groups:
                 g["lr"] = lr
-            out = model(images)
-            loss, parts = detection_loss(out, targets, cells, strides, len(exp.classes), use_l1)
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=exp.bf16):
+                out = model(images.contiguous(memory_format=torch.channels_last) if exp.channels_last else images)
+            # the loss (label assignment, IoUs, L1) in float32 whatever the network ran in
+            loss, parts = detection_loss(out.float(), targets, cells, strides, len(exp.classes), use_l1)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
@@ -515,7 +523,7 @@ def gflops(model: nn.Module, size: int) -> float:
 def export_onnx(model: PatternDetector, exp: Experiment) -> Path:
     """ONNX with a free input size (square, a multiple of 32): the detector runs it at 320 px
     around a found pad and at 640 px over whole frames."""
-    model = model.eval()
+    model = model.eval().to(memory_format=torch.contiguous_format)
     model.export_mode = True
     exp.output.parent.mkdir(parents=True, exist_ok=True)
     dummy = torch.zeros(1, 3, exp.input_size, exp.input_size)
