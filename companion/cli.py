@@ -642,7 +642,10 @@ def train(exp_name, epochs, threads, resume):
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the figures as JSON")
 @click.option("--score", type=float, default=0.3, show_default=True,
               help="drone task: the operating score threshold for P, R and F1 (mAP uses the whole curve)")
-def evaluate_models(task, models, test_dir, threads, json_out, score):
+@click.option("--input-size", type=click.IntRange(64, 1280), default=None,
+              help="pattern task: the network input the 320 px test scenes are letterboxed into; default: each "
+                   "model's training input (from the JSON beside it; 320 without one)")
+def evaluate_models(task, models, test_dir, threads, json_out, score, input_size):
     """COCO metrics of the detector(s) on the held-out synthetic test set, and latency."""
     import dataclasses
     from pathlib import Path
@@ -672,8 +675,12 @@ def evaluate_models(task, models, test_dir, threads, json_out, score):
             if not named:
                 click.echo("error: no pad model built", err=True)
                 sys.exit(2)
-        rows = [evaluate(n, p, test, threads=threads) for n, p in named]
-        click.echo(f"test set: {test} (held-out seed, harder conditions); latency: median per 640x480 frame, {threads} threads")
+        if input_size is not None and input_size % 32:
+            click.echo(f"error: --input-size {input_size}: must be a multiple of 32 (the network's largest stride)", err=True)
+            sys.exit(2)
+        rows = [evaluate(n, p, test, input_size=input_size, threads=threads) for n, p in named]
+        click.echo(f"test set: {test} (held-out seed, harder conditions; 320 px scenes letterboxed into each model's "
+                   f"input); GFLOPs at that input; latency: median per 640x480 frame, {threads} threads")
         click.echo(format_table(rows))
     if json_out:
         Path(json_out).write_text(json.dumps([dataclasses.asdict(r) for r in rows], indent=1, default=str))

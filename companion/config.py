@@ -135,8 +135,13 @@ class PatternPadConfig(Strict):
     acquisition_input_size: Annotated[int, Field(ge=128, le=1280, multiple_of=32)] = 640
     """Network input for whole-frame passes (finding the pad, and after losing it): larger finds it
     from higher up, at four times the cost of the tracking input when doubled."""
-    tracking_input_size: Annotated[int, Field(ge=128, le=1280, multiple_of=32)] = 320
-    """Network input for the window around the pad once found (seen at full resolution)."""
+    tracking_window_px: Annotated[int, Field(ge=64, le=1280)] = 320
+    """Smallest window cut around the pad once found, full-resolution pixels (larger when the pad's
+    box needs it); resized into the tracking input."""
+    tracking_input_size: Annotated[int, Field(ge=128, le=1280, multiple_of=32)] = 416
+    """Network input for that window. The shipped model was trained on 320 px scenes enlarged to
+    416: a 320 px window goes in 1.3x enlarged, which finds smaller patterns (a smaller input is
+    cheaper and misses more of them)."""
     threads: Annotated[int, Field(ge=1, le=16)] = 2
     """onnxruntime intra-op threads."""
 

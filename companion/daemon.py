@@ -46,7 +46,7 @@ def make_pad_detector(loaded: LoadedMission):
         model = (loaded.path.parent / cfg.model).resolve() if cfg.model else DEFAULT_PATTERN_MODEL
         threads = min(cfg.threads, len(os.sched_getaffinity(0)))
         return PatternPadDetector(pad_geometry(loaded), camera, model, cfg.score_threshold, cfg.acquisition_input_size,
-                                  cfg.tracking_input_size, threads)
+                                  cfg.tracking_input_size, threads, cfg.tracking_window_px)
     raise ValueError(f"unknown pad type {pad.type!r}")
 
 

@@ -11,7 +11,7 @@ from companion.camera import CameraModel
 from companion.config import CameraConfig, load_mission
 from companion.geometry import camera_rotation_in_body, rot_ned_from_body
 from companion.pads import PatternPadGeometry
-from companion.perception.pattern_pad import DEFAULT_PATTERN_MODEL, PatternPadDetector
+from companion.perception.pattern_pad import DEFAULT_PATTERN_MODEL, OUTER_FEATURE, PatternPadDetector
 from companion.perception.pattern_positioning import LEVELLED_TOLERANCE, best_pad_box, find_triangle, level_boxes, plausible_pads
 from companion.training.synthetic import PadPose, paste_pad, ring_labels
 from sitl.render import SceneRenderer, camera_pose
@@ -129,9 +129,13 @@ def test_a_ball_that_is_the_pads_own_print_is_no_obstacle_but_a_person_there_or_
     detector.detect(img, 5.0, gravity)
     obs = detector.detect(img, 5.0, gravity)
     assert obs is not None and obs.feature_boxes_px
-    feature = obs.feature_boxes_px[0]  # the ring from high up; the apex pattern close up
+    if height < 10:
+        assert obs.heading_known and 0 in obs.features_seen
+        feature = obs.feature_boxes_px[0]  # the apex pattern
+    else:
+        assert OUTER_FEATURE in obs.features_seen
+        feature = obs.feature_boxes_px[-1]  # the outer ring (listed after any small patterns)
     w = feature[2] - feature[0]
-    assert (obs.heading_known, 0 in obs.features_seen) == ((True, True) if height < 10 else (False, False))
     nudged = (feature[0] + 0.08 * w, feature[1] - 0.05 * w, feature[2] + 0.1 * w, feature[3])  # the detector's own box
     pad = SimpleNamespace(last_observation=obs)
     ball = 0.3 * w
@@ -147,3 +151,18 @@ def test_a_ball_that_is_the_pads_own_print_is_no_obstacle_but_a_person_there_or_
     watch, monitor = _watch_with(detector, stale, [("sports ball", nudged)])
     watch.process(img, 5.0)
     assert monitor.assess(5.0, height).hold
+
+
+def test_the_tracking_window_goes_into_the_input_the_shipped_model_was_trained_for(tmp_path):
+    """The model learned 320 px scenes enlarged to its input; the product must cut and enlarge
+    its window the same way, or it runs the network at a pixel scale it was not trained for."""
+    from companion.config import PatternPadConfig
+    from companion.training.evaluation import DEFAULT_INPUT, model_input_size
+    from companion.training.synthetic import IMAGE_SIZE
+
+    cfg = PatternPadConfig()
+    assert model_input_size(DEFAULT_PATTERN_MODEL) == cfg.tracking_input_size
+    assert cfg.tracking_window_px == IMAGE_SIZE
+    lone = tmp_path / "bare.onnx"
+    lone.write_bytes(DEFAULT_PATTERN_MODEL.read_bytes())
+    assert model_input_size(lone) == DEFAULT_INPUT  # no record beside it: the plain 320

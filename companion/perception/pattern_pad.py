@@ -29,8 +29,10 @@ from .pattern_positioning import LEVELLED_TOLERANCE, TRIANGLE_TOLERANCE, Box, be
 LABELS = ["pad", "marker"]
 REPO_MODELS = Path(__file__).resolve().parents[2] / "models" / "pad"
 DEFAULT_PATTERN_MODEL = REPO_MODELS / "pattern-ayolox.onnx"
-# The tracking window: this many times the pad's box, at least the tracking input's size.
+# The tracking window: this many times the pad's box, at least tracking_window_px.
 WINDOW_BOX_FACTOR = 2.5
+DEFAULT_WINDOW_PX = 320
+DEFAULT_TRACKING_INPUT = 416  # the shipped model's input: a 320 px window enlarged 1.3x
 # Frames in a row without the pad before the window is dropped for a whole-frame search.
 WINDOW_MISSES_BEFORE_SEARCH = 3
 # A small pattern belongs to a pad-frame position if it lies within this many ring diameters.
@@ -201,13 +203,15 @@ def refine_centre(gray: np.ndarray, box: Box) -> Box:
 
 class PatternPadDetector:
     def __init__(self, pad: PatternPadGeometry, camera: CameraModel, model: Path = DEFAULT_PATTERN_MODEL,
-                 score_threshold: float = 0.3, acquisition_input_size: int = 640, tracking_input_size: int = 320,
-                 threads: int = 2):
+                 score_threshold: float = 0.3, acquisition_input_size: int = 640,
+                 tracking_input_size: int = DEFAULT_TRACKING_INPUT, threads: int = 2,
+                 tracking_window_px: int = DEFAULT_WINDOW_PX):
         self.pad = pad
         self.camera = camera
         self.search = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, NMS_IOU, input_size=acquisition_input_size)
         self.track = OnnxDetector(model, LABELS, "yolox", threads, score_threshold, NMS_IOU, input_size=tracking_input_size)
         self.solver = PatternPoseSolver(pad, camera)
+        self.window_px = tracking_window_px
         self.window: tuple[float, float, float] | None = None  # centre x, y and side of the next window
         self._misses = 0
         self.last_boxes: list[tuple[str, Box]] = []
@@ -253,7 +257,7 @@ class PatternPadDetector:
             return
         self._misses = 0
         x1, y1, x2, y2 = box
-        side = max(self.track.input_size, WINDOW_BOX_FACTOR * max(x2 - x1, y2 - y1))
+        side = max(self.window_px, WINDOW_BOX_FACTOR * max(x2 - x1, y2 - y1))
         self.window = ((x1 + x2) / 2, (y1 + y2) / 2, side)
 
     def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None) -> PadObservation | None:

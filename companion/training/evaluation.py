@@ -38,6 +38,7 @@ class EvalRow:
     ap_large: float
     per_class_ap50: dict[str, float]
     latency_ms: float
+    input_size: int = 320
 
     @property
     def fps(self) -> float:
@@ -101,18 +102,31 @@ def latency_ms(model: Path, input_size: int, threads: int, runs: int = 5, frames
     return statistics.median(means)
 
 
-def evaluate(name: str, model: Path, test_dir: Path, input_size: int = 320, threads: int = 2, progress: bool = True) -> EvalRow:
+DEFAULT_INPUT = 320  # for a model without the sidecar JSON that names its training input
+
+
+def model_input_size(model: Path) -> int:
+    """The input a model was trained for, from the JSON that `companion train` writes beside it."""
+    meta = Path(model).with_suffix(".json")
+    info = json.loads(meta.read_text()) if meta.is_file() else {}
+    return int(info.get("experiment", {}).get("input_size", DEFAULT_INPUT))
+
+
+def evaluate(name: str, model: Path, test_dir: Path, input_size: int | None = None, threads: int = 2,
+             progress: bool = True) -> EvalRow:
+    """input_size: the network input the test scenes are letterboxed into; default: the model's own."""
     model = Path(model)
-    stats, per_class = coco_metrics(test_dir, coco_detections(model, test_dir, input_size, threads, progress))
+    size = input_size or model_input_size(model)
+    stats, per_class = coco_metrics(test_dir, coco_detections(model, test_dir, size, threads, progress))
     meta = model.with_suffix(".json")
     info = json.loads(meta.read_text()) if meta.is_file() else {}
     return EvalRow(name, info.get("parameters"), info.get("gflops"), *(float(v) for v in stats[[1, 2, 0, 3, 4, 5]]),
-                   per_class, latency_ms(model, input_size, threads))
+                   per_class, latency_ms(model, size, threads), size)
 
 
 def format_table(rows: list[EvalRow]) -> str:
     """The layout of seed 000's Tables 4 and 5: model, size and cost, AP figures (%), speed."""
-    head = (f"{'model':<16} {'params':>8} {'GFLOPs':>7} {'AP50':>6} {'AP75':>6} {'mAP':>6} {'APs':>6} {'APm':>6} {'APl':>6}"
+    head = (f"{'model':<16} {'input':>5} {'params':>8} {'GFLOPs':>7} {'AP50':>6} {'AP75':>6} {'mAP':>6} {'APs':>6} {'APm':>6} {'APl':>6}"
             f" {'AP50 pad':>8} {'AP50 mk':>8} {'ms/frame':>8} {'FPS':>6}")
     lines = [head, "-" * len(head)]
 
@@ -122,7 +136,7 @@ def format_table(rows: list[EvalRow]) -> str:
     for r in rows:
         params = f"{r.parameters / 1e6:.2f}M" if r.parameters else "?"
         gflops = f"{r.gflops:.2f}" if r.gflops else "?"
-        lines.append(f"{r.name:<16} {params:>8} {gflops:>7} {pct(r.ap50)} {pct(r.ap75)} {pct(r.map)} {pct(r.ap_small)} "
+        lines.append(f"{r.name:<16} {r.input_size:>5} {params:>8} {gflops:>7} {pct(r.ap50)} {pct(r.ap75)} {pct(r.map)} {pct(r.ap_small)} "
                      f"{pct(r.ap_medium)} {pct(r.ap_large)} {100 * r.per_class_ap50['pad']:8.1f} "
                      f"{100 * r.per_class_ap50['marker']:8.1f} {r.latency_ms:8.1f} {r.fps:6.0f}")
     return "\n".join(lines)

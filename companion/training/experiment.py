@@ -80,16 +80,22 @@ TEST_DIR = REPO / "data" / "pattern_test"
 
 # The shipped model, and seed 000's Table 4 ablation (CBAM on / off) as a pair with one shorter
 # recipe: the pair is the controlled comparison; the shipped model has the longer schedule.
-# The shipped model is trained in two stages. ayolox-base: 28 epochs on 256 px windows (cheap
-# steps; mosaic off and the L1 box loss for the last 5). ayolox: 4 epochs from those weights on
-# whole 320 px scenes, the exported input: a pad that fills the view is seen whole only there
-# (the base alone is weakest on large pads; they come out better at a 288 px input).
+# The shipped model is trained in two stages, on the 320 px scenes enlarged to 416 px: the
+# detector cuts a 320 px window around the pad at full resolution and enlarges it 1.3x into its
+# 416 px input (PatternPadConfig.tracking_window_px), so that a small pattern a few pixels wide
+# spans more of the stride-8 grid (the misses and loose boxes were the smallest patterns and pads).
+# ayolox-base: 28 epochs on 256 px windows of those scenes (cheap steps; mosaic off and the L1 box
+# loss for the last 5). ayolox: 4 epochs from those weights on whole scenes, the exported input:
+# a pad that fills the view is seen whole only there.
 ABLATION_EPOCHS = 2
+PAD_INPUT = 416
 EXPERIMENTS = {
-    "ayolox-base": Experiment("ayolox-base", epochs=28, no_mosaic_last_epochs=5, l1_loss=True,
+    "ayolox-base": Experiment("ayolox-base", epochs=28, no_mosaic_last_epochs=5, l1_loss=True, input_size=PAD_INPUT,
+                              flops_size=PAD_INPUT, channels_last=True, bf16=True,
                               output=REPO / "data" / "pattern_train" / "ayolox-base.onnx"),
     "ayolox": Experiment("ayolox", init_from="ayolox-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
-                         learning_rate=1e-3, warmup_epochs=0.05, train_size=320),
+                         learning_rate=1e-3, warmup_epochs=0.05, input_size=PAD_INPUT, train_size=PAD_INPUT,
+                         flops_size=PAD_INPUT, channels_last=True, bf16=True),
     "ablation-cbam": Experiment("ablation-cbam", epochs=ABLATION_EPOCHS, output=PAD_MODEL_DIR / "ablation" / "cbam.onnx"),
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),

@@ -493,7 +493,9 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f"- Recipe: {exp.epochs} epochs, batch {exp.batch_size}, AdamW lr {exp.learning_rate} (cosine, warm-up"
         f" {exp.warmup_epochs} epoch), EMA {exp.ema_decay}, mosaic p {exp.mosaic_probability} (off for the last"
         f" {exp.no_mosaic_last_epochs} epochs{', with the L1 box loss' if exp.l1_loss else ''}), HSV jitter {exp.hsv_gains}, scale {exp.scale_range}, {exp.train_size} px"
-        f" training windows, CBAM {'on' if exp.attention else 'off'}, seed {exp.seed}.",
+        f" training windows of the scenes at the {exp.input_size} px input, CBAM {'on' if exp.attention else 'off'},"
+        f" seed {exp.seed}{'; forward pass in bfloat16 (autocast)' if exp.bf16 else ''}"
+        f"{', channels-last tensors' if exp.channels_last else ''}.",
         *([(f"- Network: variant `{exp.variant}` (seed 002 Table 3), backbone widths {exp.widths}, neck/head width"
             f" {exp.neck_width}, classes {exp.classes}.")] if exp.task != "pattern" else []),
         *([f"- Fine-tuned from `companion train --exp {exp.init_from}` (trained first by this command when missing);"
