@@ -650,40 +650,49 @@ def evaluate_models(task, models, test_dir, threads, json_out, score, input_size
     import dataclasses
     from pathlib import Path
 
+    if input_size is not None and input_size % 32:  # before any test set is rendered
+        click.echo(f"error: --input-size {input_size}: must be a multiple of 32 (the network's largest stride)", err=True)
+        sys.exit(2)
+    try:
+        rows = _evaluate_task(task, models, test_dir, threads, score, input_size)
+    except CompanionError as exc:
+        _fail(exc)
+    if json_out:
+        Path(json_out).write_text(json.dumps([dataclasses.asdict(r) for r in rows], indent=1, default=str))
+
+
+def _evaluate_task(task, models, test_dir, threads, score, input_size):
+    from pathlib import Path
+
     from .training.evaluation import evaluate, format_table
     from .training.experiment import EXPERIMENTS, STAGES, TEST_DIR, TEST_IMAGES, TEST_SEED
     from .training.synthetic import HARD_CONDITIONS, write_dataset
 
     if task == "drone":
-        rows = _evaluate_drone_models(models, test_dir, threads, score)
-    else:
-        test = Path(test_dir) if test_dir else TEST_DIR
-        if not (test / "annotations.json").is_file():
-            if test_dir:
-                click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
-                sys.exit(2)
-            write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
-        if models:
-            named = [(Path(m).stem, Path(m)) for m in models]
-            _require_files([p for _, p in named])
-        else:
-            pattern = [e for e in EXPERIMENTS.values() if e.task == "pattern" and e.name not in STAGES]
-            named = [(e.name, e.output) for e in pattern if e.output.is_file()]
-            for e in pattern:
-                if not e.output.is_file():
-                    click.echo(f"note: {e.output} not built yet (companion train --exp {e.name}); left out", err=True)
-            if not named:
-                click.echo("error: no pad model built", err=True)
-                sys.exit(2)
-        if input_size is not None and input_size % 32:
-            click.echo(f"error: --input-size {input_size}: must be a multiple of 32 (the network's largest stride)", err=True)
+        return _evaluate_drone_models(models, test_dir, threads, score)
+    test = Path(test_dir) if test_dir else TEST_DIR
+    if not (test / "annotations.json").is_file():
+        if test_dir:
+            click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
             sys.exit(2)
-        rows = [evaluate(n, p, test, input_size=input_size, threads=threads) for n, p in named]
-        click.echo(f"test set: {test} (held-out seed, harder conditions; 320 px scenes letterboxed into each model's "
-                   f"input); GFLOPs at that input; latency: median per 640x480 frame, {threads} threads")
-        click.echo(format_table(rows))
-    if json_out:
-        Path(json_out).write_text(json.dumps([dataclasses.asdict(r) for r in rows], indent=1, default=str))
+        write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
+    if models:
+        named = [(Path(m).stem, Path(m)) for m in models]
+        _require_files([p for _, p in named])
+    else:
+        pattern = [e for e in EXPERIMENTS.values() if e.task == "pattern" and e.name not in STAGES]
+        named = [(e.name, e.output) for e in pattern if e.output.is_file()]
+        for e in pattern:
+            if not e.output.is_file():
+                click.echo(f"note: {e.output} not built yet (companion train --exp {e.name}); left out", err=True)
+        if not named:
+            click.echo("error: no pad model built", err=True)
+            sys.exit(2)
+    rows = [evaluate(n, p, test, input_size=input_size, threads=threads) for n, p in named]
+    click.echo(f"test set: {test} (held-out seed, harder conditions; 320 px scenes letterboxed into each model's "
+               f"input); GFLOPs at that input; latency: median per 640x480 frame, {threads} threads")
+    click.echo(format_table(rows))
+    return rows
 
 
 def _require_files(paths) -> None:

@@ -166,3 +166,14 @@ def test_the_tracking_window_goes_into_the_input_the_shipped_model_was_trained_f
     lone = tmp_path / "bare.onnx"
     lone.write_bytes(DEFAULT_PATTERN_MODEL.read_bytes())
     assert model_input_size(lone) == DEFAULT_INPUT  # no record beside it: the plain 320
+
+
+def test_a_broken_model_record_is_named(tmp_path):
+    from companion.errors import ModelFileError
+    from companion.training.evaluation import model_input_size
+
+    model = tmp_path / "m.onnx"
+    model.write_bytes(DEFAULT_PATTERN_MODEL.read_bytes())
+    model.with_suffix(".json").write_text("{not json")
+    with pytest.raises(ModelFileError, match="m.json: not a readable model record"):
+        model_input_size(model)

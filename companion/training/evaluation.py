@@ -18,6 +18,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..errors import ModelFileError
 from ..perception.onnx_models import OnnxDetector
 from .synthetic import CLASSES
 
@@ -105,21 +106,33 @@ def latency_ms(model: Path, input_size: int, threads: int, runs: int = 5, frames
 DEFAULT_INPUT = 320  # for a model without the sidecar JSON that names its training input
 
 
-def model_input_size(model: Path) -> int:
-    """The input a model was trained for, from the JSON that `companion train` writes beside it."""
-    meta = Path(model).with_suffix(".json")
-    info = json.loads(meta.read_text()) if meta.is_file() else {}
+def model_record(path: Path) -> dict:
+    """The record (.json) that `companion train` writes beside a model; {} where there is none."""
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ModelFileError(f"{path}: not a readable model record ({exc})") from None
+
+
+def _trained_input(info: dict) -> int:
     return int(info.get("experiment", {}).get("input_size", DEFAULT_INPUT))
+
+
+def model_input_size(model: Path) -> int:
+    """The input a model was trained for, from its record."""
+    return _trained_input(model_record(Path(model).with_suffix(".json")))
 
 
 def evaluate(name: str, model: Path, test_dir: Path, input_size: int | None = None, threads: int = 2,
              progress: bool = True) -> EvalRow:
     """input_size: the network input the test scenes are letterboxed into; default: the model's own."""
     model = Path(model)
-    size = input_size or model_input_size(model)
+    info = model_record(model.with_suffix(".json"))
+    size = input_size or _trained_input(info)
     stats, per_class = coco_metrics(test_dir, coco_detections(model, test_dir, size, threads, progress))
-    meta = model.with_suffix(".json")
-    info = json.loads(meta.read_text()) if meta.is_file() else {}
     return EvalRow(name, info.get("parameters"), info.get("gflops"), *(float(v) for v in stats[[1, 2, 0, 3, 4, 5]]),
                    per_class, latency_ms(model, size, threads), size)
 
@@ -228,8 +241,7 @@ def evaluate_drone(name: str, model: Path, test_dir: Path, input_size: int, fram
     results = coco_detections(model, test_dir, input_size, threads, progress, classes)
     stats, _ = coco_metrics(test_dir, results, classes)
     p, r, f1 = precision_recall(test_dir, results, score)
-    record = Path(meta) if meta else model.with_suffix(".json")
-    info = json.loads(record.read_text()) if record.is_file() else {}
+    info = model_record(Path(meta) if meta else model.with_suffix(".json"))
     return DroneRow(name, info.get("parameters"), info.get("gflops"), info.get("gflops_input"), p, r, f1,
                     float(stats[1]), float(stats[0]),
                     latency_ms(model, input_size, threads, runs=5, frames=5, frame_size=frame_size, classes=classes),

@@ -523,8 +523,8 @@ def gflops(model: nn.Module, size: int) -> float:
 
 
 def export_onnx(model: PatternDetector, exp: Experiment) -> Path:
-    """ONNX with a free input size (square, a multiple of 32): the detector runs it at 320 px
-    around a found pad and at 640 px over whole frames."""
+    """ONNX with a free input size (square, a multiple of 32): the detector runs it at its tracking
+    input around a found pad and at its acquisition input over whole frames."""
     model = model.eval().to(memory_format=torch.contiguous_format)
     model.export_mode = True
     exp.output.parent.mkdir(parents=True, exist_ok=True)
