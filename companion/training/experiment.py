@@ -87,6 +87,7 @@ TEST_DIR = REPO / "data" / "pattern_test"
 # ayolox-base: 28 epochs on 256 px windows of those scenes (cheap steps; mosaic off and the L1 box
 # loss for the last 5). ayolox: 4 epochs from those weights on whole scenes, the exported input:
 # a pad that fills the view is seen whole only there.
+# (9 whole-scene epochs instead of 4 scored lower: mAP 68.6 against 69.4 %, the small boxes looser.)
 ABLATION_EPOCHS = 2
 PAD_INPUT = 416
 EXPERIMENTS = {
