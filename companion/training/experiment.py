@@ -23,6 +23,7 @@ class Experiment:
     variant: str = "silu"  # network.VARIANTS: silu, relu, ghost (seed 002 Table 3)
     widths: tuple[int, ...] = (16, 24, 48, 80, 112)  # backbone stages
     neck_width: int = 48
+    stride4_width: int = 0  # > 0: the neck's path down to stride 4 and back (network.PAFPN), this wide
     flops_size: int = 320  # the input size GFLOPs are counted at
     label_min_px: float = 6.0  # smaller labels are ignore regions
     ignore_min_px: float = 3.0  # smaller still: dropped

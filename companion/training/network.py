@@ -131,17 +131,24 @@ class Backbone(nn.Module):
         self.dark5 = nn.Sequential(c(w[3], w[4], 3, 2), SPPF(w[4], layers), CSPBlock(w[4], w[4], 1, layers))
         make = (lambda c: CBAM(c)) if attention else (lambda c: nn.Identity())
         self.att3, self.att4, self.att5 = make(w[2]), make(w[3]), make(w[4])
-        self.out_channels = (w[2], w[3], w[4])
+        self.out_channels = (w[1], w[2], w[3], w[4])  # strides 4, 8, 16, 32
 
     def forward(self, x):
-        c3 = self.att3(self.dark3(self.dark2(self.stem(x))))
+        c2 = self.dark2(self.stem(x))
+        c3 = self.att3(self.dark3(c2))
         c4 = self.att4(self.dark4(c3))
         c5 = self.att5(self.dark5(c4))
-        return c3, c4, c5
+        return c2, c3, c4, c5
 
 
 class PAFPN(nn.Module):
-    def __init__(self, c3: int, c4: int, c5: int, width: int = 48, layers: Layers = STANDARD):
+    """Top-down then bottom-up over strides 8..32. stride4_width > 0 takes the top-down path one
+    level further, to the backbone's stride-4 feature, and back up before the stride-8 output: the
+    head's levels stay 8/16/32 (the same export), but the stride-8 boxes are computed from features
+    at twice the resolution (for the smallest patterns, whose boxes are a few cells wide)."""
+
+    def __init__(self, c2: int, c3: int, c4: int, c5: int, width: int = 48, layers: Layers = STANDARD,
+                 stride4_width: int = 0):
         super().__init__()
         c = layers.conv
         self.lat5 = c(c5, width)
@@ -153,12 +160,21 @@ class PAFPN(nn.Module):
         self.down4 = c(width, width, 3, 2)
         self.bottom5 = CSPBlock(2 * width, width, 1, layers)
         self.up = nn.Upsample(scale_factor=2, mode="nearest")
+        self.stride4 = stride4_width > 0
+        if self.stride4:
+            self.lat3 = c(width, stride4_width)
+            self.top2 = CSPBlock(stride4_width + c2, stride4_width, 1, layers)
+            self.down2 = c(stride4_width, width, 3, 2)
+            self.bottom3 = CSPBlock(2 * width, width, 1, layers)
 
     def forward(self, feats):
-        c3, c4, c5 = feats
+        c2, c3, c4, c5 = feats
         p5 = self.lat5(c5)
         p4 = self.lat4(self.top4(torch.cat([self.up(p5), c4], 1)))
         p3 = self.top3(torch.cat([self.up(p4), c3], 1))
+        if self.stride4:
+            p2 = self.top2(torch.cat([self.up(self.lat3(p3)), c2], 1))
+            p3 = self.bottom3(torch.cat([self.down2(p2), p3], 1))
         n4 = self.bottom4(torch.cat([self.down3(p3), p4], 1))
         n5 = self.bottom5(torch.cat([self.down4(n4), p5], 1))
         return p3, n4, n5
@@ -202,10 +218,10 @@ class PatternDetector(nn.Module):
     convolutions, SiLU); the drone detector is narrower, without CBAM, in one of the VARIANTS."""
 
     def __init__(self, classes: int = 2, attention: bool = True, layers: Layers = STANDARD,
-                 widths: tuple[int, ...] = (16, 24, 48, 80, 112), neck_width: int = 48):
+                 widths: tuple[int, ...] = (16, 24, 48, 80, 112), neck_width: int = 48, stride4_width: int = 0):
         super().__init__()
         self.backbone = Backbone(attention, widths, layers)
-        self.neck = PAFPN(*self.backbone.out_channels, width=neck_width, layers=layers)
+        self.neck = PAFPN(*self.backbone.out_channels, width=neck_width, layers=layers, stride4_width=stride4_width)
         self.head = DecoupledHead(classes, neck_width, neck_width, layers)
         self.export_mode = False
 

@@ -462,7 +462,8 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
 
 
 def build_model(exp: Experiment) -> PatternDetector:
-    return PatternDetector(len(exp.classes), exp.attention, VARIANTS[exp.variant], exp.widths, exp.neck_width)
+    return PatternDetector(len(exp.classes), exp.attention, VARIANTS[exp.variant], exp.widths, exp.neck_width,
+                           exp.stride4_width)
 
 
 DATA_SOURCES = {
@@ -497,7 +498,8 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f" seed {exp.seed}{'; forward pass in bfloat16 (autocast)' if exp.bf16 else ''}"
         f"{', channels-last tensors' if exp.channels_last else ''}.",
         *([(f"- Network: variant `{exp.variant}` (seed 002 Table 3), backbone widths {exp.widths}, neck/head width"
-            f" {exp.neck_width}, classes {exp.classes}.")] if exp.task != "pattern" else []),
+            f" {exp.neck_width}{f', neck path to stride 4 ({exp.stride4_width} wide)' if exp.stride4_width else ''},"
+            f" classes {exp.classes}.")] if exp.task != "pattern" or exp.stride4_width else []),
         *([f"- Fine-tuned from `companion train --exp {exp.init_from}` (trained first by this command when missing);"
            f" learning rate {exp.learning_rate} here."] if exp.init_from else []),
         f"- Training time: {summary['training_minutes']} min"
