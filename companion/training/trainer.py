@@ -12,7 +12,7 @@ import json
 import logging
 import math
 import time
-from dataclasses import asdict, replace
+from dataclasses import MISSING, asdict, fields, replace
 from pathlib import Path
 
 import cv2
@@ -323,7 +323,11 @@ def _read_checkpoint(path: Path) -> tuple[dict, dict | None]:
 
 def _recipe_changes(saved_recipe: dict, exp: Experiment, ignore: tuple[str, ...] = ()) -> list[str]:
     now = _recipe(exp)
-    return [f"{k}: checkpoint {v!r}, now {now.get(k)!r}" for k, v in saved_recipe.items() if k not in ignore and now.get(k) != v]
+    # A checkpoint written before a field existed was trained with that field's default.
+    defaults = {f.name: str(f.default) for f in fields(Experiment) if f.default is not MISSING}
+    keys = sorted((saved_recipe.keys() | now.keys()) - set(ignore))
+    return [f"{k}: checkpoint {saved_recipe.get(k, defaults.get(k))!r}, now {now.get(k)!r}" for k in keys
+            if saved_recipe.get(k, defaults.get(k)) != now.get(k)]
 
 
 def _load_resume_state(exp: Experiment) -> dict:
