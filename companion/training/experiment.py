@@ -89,6 +89,7 @@ TEST_DIR = REPO / "data" / "pattern_test"
 # loss for the last 5). ayolox: 4 epochs from those weights on whole scenes, the exported input:
 # a pad that fills the view is seen whole only there.
 # (9 whole-scene epochs instead of 4 scored lower: mAP 68.6 against 69.4 %, the small boxes looser.)
+# (A neck path down to stride 4, stride4_width=32, 0.44 M, scored lower too: mAP 69.1, 16.2 ms per frame.)
 ABLATION_EPOCHS = 2
 PAD_INPUT = 416
 EXPERIMENTS = {

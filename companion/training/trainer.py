@@ -94,13 +94,16 @@ class PatternDataset(torch.utils.data.Dataset):
             img, lab = canvas, np.concatenate(labs)
         else:
             img, lab = self._load(k)
+            # The labels are in OpenCV's pixel-centre coordinates (the renderer's projection), so a
+            # mirror maps x to s - 1 - x, as it maps pixel i to s - 1 - i (s - x put every mirrored
+            # or turned box 1 px off its pattern: a bias and blur the model learned).
             if rng.random() < 0.5:
                 img = np.ascontiguousarray(img[:, ::-1])
-                lab[:, [1, 3]] = s - lab[:, [3, 1]]
+                lab[:, [1, 3]] = (s - 1) - lab[:, [3, 1]]
             r = int(rng.integers(0, 4))
             for _ in range(r):  # 90-degree turns keep boxes exact
                 img = np.ascontiguousarray(np.rot90(img))
-                lab[:, 1:5] = np.column_stack([lab[:, 2], s - lab[:, 3], lab[:, 4], s - lab[:, 1]])
+                lab[:, 1:5] = np.column_stack([lab[:, 2], (s - 1) - lab[:, 3], lab[:, 4], (s - 1) - lab[:, 1]])
             scale = rng.uniform(*self.exp.scale_range)
             centre = np.array([s / 2, s / 2])
         # Out: a train_size window (smaller than the scenes: cheaper steps, same pixel scale).
