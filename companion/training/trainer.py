@@ -21,12 +21,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .augment import FILL, affine_window, hsv_jitter, mirror, turn
 from .experiment import Experiment, write_training_set
 from .network import VARIANTS, PatternDetector, grids, parameter_count
 
 log = logging.getLogger("companion.training")
 
-FILL = 114
 CENTRE_RADIUS_STRIDES = 2.5
 IOU_COST_WEIGHT = 3.0
 BOX_LOSS_WEIGHT = 5.0
@@ -94,53 +94,20 @@ class PatternDataset(torch.utils.data.Dataset):
             img, lab = canvas, np.concatenate(labs)
         else:
             img, lab = self._load(k)
-            # The labels are in OpenCV's pixel-centre coordinates (the renderer's projection), so a
-            # mirror maps x to s - 1 - x, as it maps pixel i to s - 1 - i (s - x put every mirrored
-            # or turned box 1 px off its pattern: a bias and blur the model learned).
             if rng.random() < 0.5:
-                img = np.ascontiguousarray(img[:, ::-1])
-                lab[:, [1, 3]] = (s - 1) - lab[:, [3, 1]]
-            r = int(rng.integers(0, 4))
-            for _ in range(r):  # 90-degree turns keep boxes exact
-                img = np.ascontiguousarray(np.rot90(img))
-                lab[:, 1:5] = np.column_stack([lab[:, 2], (s - 1) - lab[:, 3], lab[:, 4], (s - 1) - lab[:, 1]])
+                img, lab = mirror(img, lab)
+            for _ in range(int(rng.integers(0, 4))):  # quarter turns keep boxes exact
+                img, lab = turn(img, lab)
             scale = rng.uniform(*self.exp.scale_range)
             centre = np.array([s / 2, s / 2])
         # Out: a train_size window (smaller than the scenes: cheaper steps, same pixel scale).
         o = self.out_size
         shift = rng.uniform(-0.2, 0.2, 2) * s
         m = np.array([[scale, 0, o / 2 + shift[0] - scale * centre[0]], [0, scale, o / 2 + shift[1] - scale * centre[1]]])
-        img = cv2.warpAffine(img, m, (o, o), flags=cv2.INTER_LINEAR, borderValue=(FILL, FILL, FILL))
-        lab = _affine_labels(lab, m, o, self.exp)
-        img = _hsv_jitter(img, rng, self.exp.hsv_gains)
+        img, lab = affine_window(img, lab, m, o, self.exp.ignore_min_px, self.exp.label_min_px, self.exp.label_min_visible)
+        img = hsv_jitter(img, rng, self.exp.hsv_gains)
         x = torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32))
         return x, torch.from_numpy(lab)
-
-
-def _affine_labels(lab: np.ndarray, m: np.ndarray, s: int, exp: Experiment) -> np.ndarray:
-    if not len(lab):
-        return lab
-    out = lab.copy()
-    out[:, [1, 3]] = lab[:, [1, 3]] * m[0, 0] + m[0, 2]
-    out[:, [2, 4]] = lab[:, [2, 4]] * m[1, 1] + m[1, 2]
-    full = (out[:, 3] - out[:, 1]) * (out[:, 4] - out[:, 2])
-    diameter = np.maximum(out[:, 3] - out[:, 1], out[:, 4] - out[:, 2])
-    out[:, 1:5] = np.clip(out[:, 1:5], 0, s)
-    kept = (out[:, 3] - out[:, 1]) * (out[:, 4] - out[:, 2]) / np.maximum(full, 1e-6)
-    keep = (kept > 0.25) & (diameter >= exp.ignore_min_px) & (out[:, 3] - out[:, 1] > 1) & (out[:, 4] - out[:, 2] > 1)
-    out[:, 5] = np.maximum(out[:, 5], ((kept < exp.label_min_visible) | (diameter < exp.label_min_px)).astype(np.float32))
-    return out[keep]
-
-
-def _hsv_jitter(img: np.ndarray, rng: np.random.Generator, gains) -> np.ndarray:
-    r = rng.uniform(-1, 1, 3) * gains + 1
-    hue, sat, val = cv2.split(cv2.cvtColor(img, cv2.COLOR_BGR2HSV))
-    x = np.arange(256, dtype=np.float32)
-    lut_h = ((x * r[0]) % 180).astype(np.uint8)
-    lut_s = np.clip(x * r[1], 0, 255).astype(np.uint8)
-    lut_v = np.clip(x * r[2], 0, 255).astype(np.uint8)
-    hsv = cv2.merge((cv2.LUT(hue, lut_h), cv2.LUT(sat, lut_s), cv2.LUT(val, lut_v)))
-    return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)
 
 
 def collate(batch):
