@@ -46,6 +46,14 @@ def test_mirror_and_turns_keep_boxes_exact(mirrored, turns):
     _assert_on_pattern(img, lab)
 
 
+def test_mirror_and_turn_are_the_pixel_permutations_the_shipped_model_was_trained_with():
+    # OpenCV's flip and rotate replaced numpy's slower copies; the training samples must not change
+    img = np.random.default_rng(3).integers(0, 256, (416, 416, 3), dtype=np.uint8)
+    lab = np.zeros((0, 6), np.float32)
+    np.testing.assert_array_equal(mirror(img, lab)[0], img[:, ::-1])
+    np.testing.assert_array_equal(turn(img, lab)[0], np.rot90(img))
+
+
 def test_mirror_moves_a_corner_pixel_to_the_opposite_corner():
     img = np.zeros((S, S, 3), np.uint8)
     img[0, 0] = 255

@@ -17,7 +17,7 @@ FILL = 114  # grey of the borders, as the detector's letterbox
 def mirror(img: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Left-right mirror of a square scene and its labels."""
     s = img.shape[1]
-    img = np.ascontiguousarray(img[:, ::-1])
+    img = cv2.flip(img, 1)  # img[:, ::-1], copied faster
     lab = lab.copy()
     lab[:, [1, 3]] = (s - 1) - lab[:, [3, 1]]
     return img, lab
@@ -26,7 +26,7 @@ def mirror(img: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def turn(img: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A quarter turn (np.rot90: anticlockwise on screen) of a square scene and its labels."""
     s = img.shape[0]
-    img = np.ascontiguousarray(np.rot90(img))
+    img = cv2.rotate(img, cv2.ROTATE_90_COUNTERCLOCKWISE)  # np.rot90(img), copied faster
     lab = lab.copy()
     lab[:, 1:5] = np.column_stack([lab[:, 2], (s - 1) - lab[:, 3], lab[:, 4], (s - 1) - lab[:, 1]])
     return img, lab
