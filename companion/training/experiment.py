@@ -54,6 +54,10 @@ class Experiment:
     # on this project's 2-core Xeon (AMX).
     channels_last: bool = False
     bf16: bool = False
+    # Decode and resize the scenes once, into a memory-mapped file beside them (input_size² x 3
+    # bytes each: 4.2 GB for the 8,000 pattern scenes at 416 px), instead of at every load: the
+    # same pixels, so the same model, from cheaper steps.
+    cache_scenes: bool = False
     data_dir: Path = REPO / "data" / "pattern_train"
     output: Path = field(default=PAD_MODEL_DIR / "pattern-ayolox.onnx")
     quantized: Path | None = None  # the INT8 model (`companion quantize`), if the experiment has one
@@ -94,11 +98,11 @@ ABLATION_EPOCHS = 2
 PAD_INPUT = 416
 EXPERIMENTS = {
     "ayolox-base": Experiment("ayolox-base", epochs=28, no_mosaic_last_epochs=5, l1_loss=True, input_size=PAD_INPUT,
-                              flops_size=PAD_INPUT, channels_last=True, bf16=True,
+                              flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True,
                               output=REPO / "data" / "pattern_train" / "ayolox-base.onnx"),
     "ayolox": Experiment("ayolox", init_from="ayolox-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
                          learning_rate=1e-3, warmup_epochs=0.05, input_size=PAD_INPUT, train_size=PAD_INPUT,
-                         flops_size=PAD_INPUT, channels_last=True, bf16=True),
+                         flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True),
     "ablation-cbam": Experiment("ablation-cbam", epochs=ABLATION_EPOCHS, output=PAD_MODEL_DIR / "ablation" / "cbam.onnx"),
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),

@@ -8,6 +8,7 @@ warm-up. Everything is seeded: the same command gives the same model. Needs torc
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -39,7 +40,7 @@ DYNAMIC_K_CANDIDATES = 10
 class PatternDataset(torch.utils.data.Dataset):
     """Rendered scenes with their COCO labels; augmentation seeded per (epoch, index)."""
 
-    def __init__(self, data_dir: Path, exp: Experiment):
+    def __init__(self, data_dir: Path, exp: Experiment, progress: bool = False):
         self.dir = Path(data_dir)
         coco = json.loads((self.dir / "annotations.json").read_text())
         self.files = {im["id"]: im["file_name"] for im in coco["images"]}
@@ -53,19 +54,29 @@ class PatternDataset(torch.utils.data.Dataset):
         self.out_size = exp.train_size
         self.epoch = 0
         self.mosaic = True
+        self.scenes = scene_cache(self, progress) if exp.cache_scenes else None
 
     def __len__(self) -> int:
         return len(self.ids)
 
+    def read_scene(self, k: int) -> tuple[np.ndarray, float]:
+        """Scene k decoded and resized to input_size, and the factor it was resized by."""
+        img = cv2.imread(str(self.dir / "images" / self.files[self.ids[k]]), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"{self.dir / 'images' / self.files[self.ids[k]]}: not a readable image")
+        if img.shape[0] == self.size:
+            return img, 1.0
+        f = self.size / img.shape[0]
+        # enlarged as the detector's letterbox enlarges a window (linear), reduced by area
+        return cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_LINEAR if f > 1 else cv2.INTER_AREA), f
+
     def _load(self, k: int):
         i = self.ids[k]
-        img = cv2.imread(str(self.dir / "images" / self.files[i]), cv2.IMREAD_COLOR)
-        if img.shape[0] != self.size:
-            f = self.size / img.shape[0]
-            # enlarged as the detector's letterbox enlarges a window (linear), reduced by area
-            img = cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_LINEAR if f > 1 else cv2.INTER_AREA)
+        if self.scenes is not None:
+            pixels, factors = self.scenes
+            img, f = np.array(pixels[k]), float(factors[k])
         else:
-            f = 1.0
+            img, f = self.read_scene(k)
         lab = np.array(self.labels[i], np.float32).reshape(-1, 6)
         lab[:, 1:5] *= f
         return img, lab
@@ -108,6 +119,32 @@ class PatternDataset(torch.utils.data.Dataset):
         img = hsv_jitter(img, rng, self.exp.hsv_gains)
         x = torch.from_numpy(img.transpose(2, 0, 1).astype(np.float32))
         return x, torch.from_numpy(lab)
+
+
+def scene_cache(data: PatternDataset, progress: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The dataset's scenes decoded and resized once, memory-mapped from a file beside them (the
+    loads repeat every epoch, four per mosaic), with each scene's resize factor: the same pixels
+    as read_scene. Rebuilt when the annotations or the size change; written whole, then renamed."""
+    from tqdm import tqdm
+
+    key = {"annotations_sha256": hashlib.sha256((data.dir / "annotations.json").read_bytes()).hexdigest(),
+           "size": data.size, "scenes": len(data)}
+    path, meta = data.dir / f"scenes-{data.size}.npy", data.dir / f"scenes-{data.size}.json"
+    factors_path = data.dir / f"scenes-{data.size}-factors.npy"
+    if path.is_file() and factors_path.is_file() and meta.is_file() and json.loads(meta.read_text()) == key:
+        return np.load(path, mmap_mode="r"), np.load(factors_path)
+    meta.unlink(missing_ok=True)
+    tmp = path.with_suffix(".tmp.npy")
+    pixels = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(data), data.size, data.size, 3))
+    factors = np.empty(len(data), np.float64)
+    for k in tqdm(range(len(data)), desc=f"caching {data.dir.name} at {data.size} px", unit="img", disable=not progress):
+        pixels[k], factors[k] = data.read_scene(k)
+    pixels.flush()
+    del pixels
+    tmp.replace(path)
+    np.save(factors_path, factors)
+    meta.write_text(json.dumps(key))
+    return np.load(path, mmap_mode="r"), factors
 
 
 def collate(batch):
@@ -267,10 +304,16 @@ class ResumeError(ValueError):
 
 
 # Recipe fields that do not change the result, so a run may resume with others.
-RESUMABLE_CHANGES = ("threads",)
+RESUMABLE_CHANGES = ("threads", "cache_scenes")
 # Fields that name a run and where it is written, not what it learns: a stage's checkpoint counts
 # as that stage's whatever they say (it may have been trained under another name).
 NAMING_FIELDS = ("name", "output", "quantized")
+
+
+def native_bfloat16() -> bool:
+    """Whether this CPU computes bfloat16 in hardware (else oneDNN emulates it, slowly)."""
+    probes = [getattr(torch.cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    return any(probe() for probe in probes if probe is not None)
 
 
 def checkpoint_path(exp: Experiment) -> Path:
@@ -347,12 +390,19 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
     from tqdm import tqdm
 
     torch.set_num_threads(exp.threads)
+    if exp.bf16 and not native_bfloat16():
+        log.warning("%s: this CPU has no bfloat16 instructions (AMX or AVX512-BF16; torch sees %s), so the "
+                    "recipe's bfloat16 forward pass is emulated, about 6.5x slower per step than float32 "
+                    "(32 images at 256 px, forward + backward: 4.8 against 0.72 s on a 2-core AMD EPYC, Zen 3). "
+                    "The recipe is kept, as the shipped model was trained; expect the training to take that "
+                    "much longer", exp.name,
+                    torch.backends.cpu.get_cpu_capability())
     state = _load_resume_state(exp) if resume else None
     initial, stage_minutes = _stage_weights(exp, progress) if exp.init_from else (None, 0.0)
     torch.manual_seed(exp.seed)
     if not (exp.data_dir / "annotations.json").is_file():
         write_training_set(exp, progress)
-    data = PatternDataset(exp.data_dir, exp)
+    data = PatternDataset(exp.data_dir, exp, progress)
     order = torch.Generator().manual_seed(exp.seed)  # the data order; part of the resumable state
     # Batches are made in this process: on two cores a loader process stalls both of torch's threads
     # (a step took 0.76 s with one, 0.56 s without). The augmentation is seeded per image, so the
