@@ -26,6 +26,11 @@ import onnx
 from .experiment import Experiment, write_training_set
 
 PERCENTILE = 99.999
+# Weights in 7 bits: on x86 CPUs without VNNI (AVX2, AVX-512 before VNNI) onnxruntime multiplies
+# uint8 by int8 with VPMADDUBSW, whose 16-bit sums saturate on full-range weights. With 8-bit
+# weights the models held their accuracy on an Intel Xeon (VNNI) but not on an AMD EPYC Zen 3
+# (AVX2): drone-silu-int8 mAP50 65.7 % there, 36.5 % here.
+REDUCE_RANGE = True
 QUANTIZED_PREFIXES = ("/backbone/", "/neck/", "/head/stems", "/head/cls_convs", "/head/reg_convs")
 
 
@@ -88,13 +93,14 @@ def quantize(exp: Experiment, command: str) -> dict:
         quantize_static(str(prepared), str(dst), reader, quant_format=QuantFormat.QDQ, per_channel=True,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                         calibrate_method=CalibrationMethod.Percentile, nodes_to_exclude=excluded,
-                        extra_options={"CalibPercentile": PERCENTILE})
+                        reduce_range=REDUCE_RANGE, extra_options={"CalibPercentile": PERCENTILE})
     seconds = time.perf_counter() - started
     float_record = src.with_suffix(".json")
     info = json.loads(float_record.read_text()) if float_record.is_file() else {}
     record = {"float_model": src.name, "float_sha256": hashlib.sha256(src.read_bytes()).hexdigest(),
               "parameters": info.get("parameters"), "gflops": info.get("gflops"), "gflops_input": info.get("gflops_input"),
-              "format": "QDQ", "weights": "int8 per channel", "activations": "uint8 per tensor",
+              "format": "QDQ", "weights": "int8 per channel, 7-bit range" if REDUCE_RANGE else "int8 per channel",
+              "activations": "uint8 per tensor",
               "calibration": f"Percentile {PERCENTILE} over the first {exp.calibration_images} training scenes of {exp.data_dir.name} (file order)",
               "float_nodes": excluded, "seconds": round(seconds, 1), "onnxruntime": ort_version, "command": command}
     dst.with_suffix(".json").write_text(json.dumps(record, indent=1))
@@ -109,7 +115,8 @@ def quantize(exp: Experiment, command: str) -> dict:
         "",
         (f"- ONNX sha256 `{sha}`; {dst.stat().st_size / 1024:.0f} kB (float: {src.stat().st_size / 1024:.0f} kB): the"
          f" int8 weights are {weights_kb:.0f} kB, the rest is the graph's Quantize/DequantizeLinear nodes and scales."),
-        ("- QDQ format, weights int8 per output channel, activations uint8 per tensor, calibration (percentile"
+        ("- QDQ format, weights int8 per output channel (7-bit range: no saturation on CPUs without VNNI),"
+         " activations uint8 per tensor, calibration (percentile"
          f" {PERCENTILE} of the histograms) over the first {exp.calibration_images} training scenes (`data/{exp.data_dir.name}`, file order)."),
         (f"- Left in float: the head's 1x1 prediction convolutions and what follows them ({len(excluded)} nodes), so"
          " that the scores keep their resolution; input BGR 0..255 and output [1, N, 5 + C] as the float model."),
