@@ -29,8 +29,7 @@ PERCENTILE = 99.999
 # Weights in 7 bits: on x86 CPUs without VNNI (AVX2, AVX-512 before VNNI) onnxruntime multiplies
 # uint8 by int8 with VPMADDUBSW, whose 16-bit sums saturate on full-range weights. With 8-bit
 # weights the models held their accuracy on an Intel Xeon (VNNI) but not on an AMD EPYC Zen 3
-# (AVX2): drone-silu-int8 mAP50 65.7 % there, 36.5 % here.
-REDUCE_RANGE = True
+# (AVX2): drone-silu-int8 mAP50 65.7 % there, 36.5 % here. So: reduce_range in quantize().
 QUANTIZED_PREFIXES = ("/backbone/", "/neck/", "/head/stems", "/head/cls_convs", "/head/reg_convs")
 
 
@@ -93,13 +92,13 @@ def quantize(exp: Experiment, command: str) -> dict:
         quantize_static(str(prepared), str(dst), reader, quant_format=QuantFormat.QDQ, per_channel=True,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
                         calibrate_method=CalibrationMethod.Percentile, nodes_to_exclude=excluded,
-                        reduce_range=REDUCE_RANGE, extra_options={"CalibPercentile": PERCENTILE})
+                        reduce_range=True, extra_options={"CalibPercentile": PERCENTILE})
     seconds = time.perf_counter() - started
     float_record = src.with_suffix(".json")
     info = json.loads(float_record.read_text()) if float_record.is_file() else {}
     record = {"float_model": src.name, "float_sha256": hashlib.sha256(src.read_bytes()).hexdigest(),
               "parameters": info.get("parameters"), "gflops": info.get("gflops"), "gflops_input": info.get("gflops_input"),
-              "format": "QDQ", "weights": "int8 per channel, 7-bit range" if REDUCE_RANGE else "int8 per channel",
+              "format": "QDQ", "weights": "int8 per channel, 7-bit range",
               "activations": "uint8 per tensor",
               "calibration": f"Percentile {PERCENTILE} over the first {exp.calibration_images} training scenes of {exp.data_dir.name} (file order)",
               "float_nodes": excluded, "seconds": round(seconds, 1), "onnxruntime": ort_version, "command": command}

@@ -44,6 +44,7 @@ class PatternDataset(torch.utils.data.Dataset):
         self.dir = Path(data_dir)
         coco = json.loads((self.dir / "annotations.json").read_text())
         self.files = {im["id"]: im["file_name"] for im in coco["images"]}
+        self.heights = {im["id"]: int(im["height"]) for im in coco["images"]}
         self.ids = sorted(self.files)
         self.labels: dict[int, list] = {i: [] for i in self.ids}
         for a in coco["annotations"]:
@@ -59,26 +60,22 @@ class PatternDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.ids)
 
-    def read_scene(self, k: int) -> tuple[np.ndarray, float]:
-        """Scene k decoded and resized to input_size, and the factor it was resized by."""
-        img = cv2.imread(str(self.dir / "images" / self.files[self.ids[k]]), cv2.IMREAD_COLOR)
+    def read_scene(self, k: int) -> np.ndarray:
+        """Scene k decoded and resized to input_size."""
+        path = self.dir / "images" / self.files[self.ids[k]]
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if img is None:
-            raise ValueError(f"{self.dir / 'images' / self.files[self.ids[k]]}: not a readable image")
+            raise ValueError(f"{path}: not a readable image")
         if img.shape[0] == self.size:
-            return img, 1.0
-        f = self.size / img.shape[0]
+            return img
         # enlarged as the detector's letterbox enlarges a window (linear), reduced by area
-        return cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_LINEAR if f > 1 else cv2.INTER_AREA), f
+        return cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_LINEAR if self.size > img.shape[0] else cv2.INTER_AREA)
 
     def _load(self, k: int):
         i = self.ids[k]
-        if self.scenes is not None:
-            pixels, factors = self.scenes
-            img, f = np.array(pixels[k]), float(factors[k])
-        else:
-            img, f = self.read_scene(k)
+        img = np.array(self.scenes[k]) if self.scenes is not None else self.read_scene(k)
         lab = np.array(self.labels[i], np.float32).reshape(-1, 6)
-        lab[:, 1:5] *= f
+        lab[:, 1:5] *= self.size / self.heights[i]  # the labels are in the rendered scene's pixels
         return img, lab
 
     def __getitem__(self, k: int):
@@ -121,30 +118,26 @@ class PatternDataset(torch.utils.data.Dataset):
         return x, torch.from_numpy(lab)
 
 
-def scene_cache(data: PatternDataset, progress: bool) -> tuple[np.ndarray, np.ndarray]:
+def scene_cache(data: PatternDataset, progress: bool) -> np.ndarray:
     """The dataset's scenes decoded and resized once, memory-mapped from a file beside them (the
-    loads repeat every epoch, four per mosaic), with each scene's resize factor: the same pixels
-    as read_scene. Rebuilt when the annotations or the size change; written whole, then renamed."""
+    loads repeat every epoch, four per mosaic): the same pixels as read_scene. Rebuilt when the annotations or the size change; written whole, then renamed."""
     from tqdm import tqdm
 
     key = {"annotations_sha256": hashlib.sha256((data.dir / "annotations.json").read_bytes()).hexdigest(),
            "size": data.size, "scenes": len(data)}
     path, meta = data.dir / f"scenes-{data.size}.npy", data.dir / f"scenes-{data.size}.json"
-    factors_path = data.dir / f"scenes-{data.size}-factors.npy"
-    if path.is_file() and factors_path.is_file() and meta.is_file() and json.loads(meta.read_text()) == key:
-        return np.load(path, mmap_mode="r"), np.load(factors_path)
+    if path.is_file() and meta.is_file() and json.loads(meta.read_text()) == key:
+        return np.load(path, mmap_mode="r")
     meta.unlink(missing_ok=True)
     tmp = path.with_suffix(".tmp.npy")
     pixels = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(data), data.size, data.size, 3))
-    factors = np.empty(len(data), np.float64)
     for k in tqdm(range(len(data)), desc=f"caching {data.dir.name} at {data.size} px", unit="img", disable=not progress):
-        pixels[k], factors[k] = data.read_scene(k)
+        pixels[k] = data.read_scene(k)
     pixels.flush()
     del pixels
     tmp.replace(path)
-    np.save(factors_path, factors)
     meta.write_text(json.dumps(key))
-    return np.load(path, mmap_mode="r"), factors
+    return np.load(path, mmap_mode="r")
 
 
 def collate(batch):
