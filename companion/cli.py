@@ -118,7 +118,7 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, rende
         _fail(exc)
     recorder.close({"outcome": result.outcome.value, "reason": result.reason, "retries": result.retries,
                     "holds": result.holds, "time_per_phase_s": result.time_per_phase(),
-                    "height_sources": result.height_sources})
+                    "height_sources": result.height_sources, "perception": result.perception})
     click.echo(f"outcome: {result.outcome.value} ({result.reason}); flight record: {recorder.folder}")
     sys.exit(0 if result.landed or _stopped_cleanly(result) else 1)
 

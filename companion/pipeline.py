@@ -19,7 +19,8 @@ import numpy as np
 
 from .config import CameraMount, EstimationConfig
 from .estimation.box_tracker import BoxTrack
-from .estimation.ranging import HeightChoice, camera_height_similar_triangles, choose_height
+from .estimation.ranging import (RANGEFINDER_MAX_AGE_S, RANGEFINDER_MAX_TILT_RAD, HeightChoice,
+                                 camera_height_similar_triangles, choose_height)
 from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
@@ -105,7 +106,9 @@ class PerceptionPipeline:
         """One frame through detection and estimation (runs in a worker thread)."""
         pose = self.history.pose_at(stamp)
         gravity = self._gravity_in_camera(pose) if pose is not None else None
-        obs = self.detector.detect(image, stamp, gravity)
+        rangefinder = self._rangefinder_at(stamp)
+        height = self._camera_height_hint(pose, rangefinder) if pose is not None else None
+        obs = self.detector.detect(image, stamp, gravity, height)
         self.frames_processed += 1
         if obs is None or pose is None or not self._track_box(obs):
             self._report_look(image, stamp, None)
@@ -113,7 +116,7 @@ class PerceptionPipeline:
                 self.recorder.frame(stamp, [], None, None)
             return None
         self._report_look(image, stamp, obs)
-        m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose)
+        m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose, rangefinder)
         with self._lock:
             self.last_observation = obs
             self.last_measurement = m
@@ -123,6 +126,11 @@ class PerceptionPipeline:
         if self.recorder is not None:
             self.recorder.frame(stamp, obs.features_seen, estimate, self.last_height.source if self.last_height else None)
         return obs
+
+    def counters(self) -> dict[str, int]:
+        """What perception did with the frames, for the flight summary."""
+        return {"frames": self.frames_processed, "pad_found": self.detections, "rejected_by_track": self.rejected_by_track,
+                **getattr(self.detector, "counters", {})}
 
     def _report_look(self, image: np.ndarray, stamp: float, obs: PadObservation | None) -> None:
         if self.monitor is None:
@@ -154,7 +162,30 @@ class PerceptionPipeline:
         self.rejected_by_track += 1
         return False
 
-    def _with_chosen_height(self, m: PadMeasurement, obs: PadObservation, pose) -> PadMeasurement:
+    def _rangefinder_at(self, stamp: float) -> float | None:
+        """The rangefinder's distance (m) if its latest reading is of about the frame's time."""
+        if self.rangefinder is None:
+            return None
+        reading = self.rangefinder()
+        if reading is None or abs(reading[0] - stamp) >= RANGEFINDER_MAX_AGE_S:
+            return None
+        return reading[1]
+
+    def _camera_height_hint(self, pose, rangefinder_m: float | None) -> float | None:
+        """The camera's height above the pad's plane by the rangefinder, which lets the detector
+        tell part of a feature from the whole of it. Not the estimate's height: that comes from
+        the same detector, and a wrong first range (a loose box from 30 m is 30 % short) would
+        then reject every right one after it."""
+        if rangefinder_m is None or not math.isfinite(rangefinder_m):
+            return None
+        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
+        tilt = math.acos(max(-1.0, min(1.0, r_nb[2, 2])))
+        if tilt >= RANGEFINDER_MAX_TILT_RAD:
+            return None
+        offset_down = float((r_nb @ np.asarray(self.mount.offset_frd_m))[2])
+        return rangefinder_m * math.cos(tilt) - offset_down
+
+    def _with_chosen_height(self, m: PadMeasurement, obs: PadObservation, pose, rf: float | None) -> PadMeasurement:
         """Replace the measurement's height by the best source (PnP, similar triangles, rangefinder)."""
         r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
         down_cam = (r_nb @ self._r_bc).T @ np.array([0.0, 0.0, 1.0])
@@ -163,11 +194,6 @@ class PerceptionPipeline:
         if self.camera is not None:
             cam_h = camera_height_similar_triangles(self.camera, obs.object_points, obs.image_points, down_cam)
             similar = None if cam_h is None else cam_h + offset_down
-        rf = None
-        if self.rangefinder is not None:
-            reading = self.rangefinder()
-            if reading is not None and abs(reading[0] - m.t) < 0.3:
-                rf = reading[1]
         tilt = math.acos(max(-1.0, min(1.0, r_nb[2, 2])))
         choice = choose_height(m.height_above_pad_m, similar, len(obs.features_seen), rf, tilt, self.cfg.height_source)
         if self.last_height is None or choice.source != self.last_height.source:

@@ -50,6 +50,7 @@ class SimOutcome:
             "transitions": [{"t": round(t.t - r.started_t, 2), "phase": t.phase.value, "reason": t.reason}
                             for t in r.transitions] if r else [],
             "height_sources": r.height_sources if r else {},
+            "perception": r.perception if r else {},
             "safety": r.safety if r else {},
         }
         out["autopilot"] = self.record.summary()

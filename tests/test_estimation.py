@@ -107,3 +107,39 @@ def test_similar_triangles_height_within_5_percent_from_2_to_30_m(demo_mission):
         assert r.similar_triangles_m is not None, r
         assert abs(r.error_pct(r.similar_triangles_m)) < 5.0, r
         assert abs(r.error_pct(r.pnp_m)) < 5.0, r
+
+
+def test_the_detector_is_told_the_cameras_height_by_the_rangefinder_only():
+    """The pattern detector needs the camera's height to know part of the outer ring from the
+    whole of it (tests/test_pattern_positioning.py); the pipeline gives it the rangefinder's when
+    fresh and the vehicle level enough, and never the estimate's (from the same detector: in the
+    windy sim a first range 30 % short then rejected every right box after it, and the pad was lost)."""
+    from companion.config import CameraMount
+    from companion.pipeline import PerceptionPipeline
+
+    class HeightRecorder:
+        heights = []
+
+        def detect(self, image, timestamp, gravity_cam=None, height_m=None):
+            self.heights.append(height_m)
+            return None
+
+    history = StateHistory()
+    for t in (0.0, 2.0):
+        history.add_position(t, (1.0, 2.0, -4.0))
+        history.add_attitude(t, 0.0, 0.0, 0.3)
+    reading = [(1.0, 5.1)]
+    detector = HeightRecorder()
+    pipe = PerceptionPipeline(None, detector, history, CameraMount(offset_frd_m=(0.0, 0.0, 0.1)), rangefinder=lambda: reading[0])
+    image = np.zeros((48, 64, 3), np.uint8)
+    pipe.process(image, 1.0)  # fresh rangefinder, camera 0.1 m below it
+    reading[0] = (0.0, 5.1)
+    pipe.process(image, 1.0)  # stale rangefinder, no estimate yet
+    pipe.estimator.add(PadMeasurement(1.0, np.array([1.0, 2.0, 0.0]), None, 4.0, 0.05))
+    pipe.process(image, 1.0)  # an estimate, but no rangefinder
+    history.add_position(3.0, (1.0, 2.0, -4.0))
+    history.add_attitude(3.0, 0.35, 0.0, 0.3)
+    reading[0] = (3.0, 5.1)
+    pipe.process(image, 3.0)  # fresh, but rolled 20 deg
+    assert detector.heights[0] == pytest.approx(5.0)
+    assert detector.heights[1:] == [None, None, None]

@@ -99,3 +99,43 @@ def test_no_pose_from_markers_that_do_not_form_the_triangle():
     r, t = _pose(2.0, 10.0)
     boxes = [b for i, b in enumerate(_boxes(r, t, with_outer=False)) if i not in (1,)]
     assert PatternPoseSolver(PAD, CAMERA).observe(boxes, 1.0, r @ np.array([0.0, 0.0, 1.0])) is None
+
+
+@pytest.mark.parametrize(("height", "offset", "tilt"), [(30.0, (1.0, 2.0), 3.0), (8.0, (3.5, 1.5), 12.0), (2.5, (0.4, -0.3), -8.0)])
+def test_a_whole_outer_ring_agrees_with_the_measured_height(height, offset, tilt):
+    """The ring's size expected from a measured height matches the whole ring's box, off the axis
+    and tilted too; so the box is used, and its range is the ring's."""
+    r, t = _pose(height, 60.0, tilt, offset=offset)
+    gravity = r @ np.array([0.0, 0.0, 1.0])
+    (_, ring), = [b for b in _boxes(r, t) if b[0] == "pad"]
+    solver = PatternPoseSolver(PAD, CAMERA)
+    expected = solver._ring_diameter_at_height(ring, gravity, height)
+    assert abs(expected / ring.diameter - 1.0) < 0.05
+    obs = solver.observe([("pad", ring)], 1.0, gravity, height_m=height)
+    assert obs is not None and obs.features_seen == (OUTER_FEATURE,)
+    assert solver.outer_boxes_cut_by_height == 0
+
+
+def test_part_of_the_outer_ring_alone_close_up_gives_no_pose():
+    """At 0.65 m the 0.88 m ring is bigger than the 720 px view. When the small patterns drop out
+    for a frame, the network may box part of the ring without reaching the frame's edge (seen in
+    the windy landings): its size says 0.9 m and its centre is off the pad. With the measured
+    height, that box is known for a part and gives no pose; the small patterns' boxes still do."""
+    r, t = _pose(0.65, 30.0, 4.0, offset=(0.03, -0.02))
+    gravity = r @ np.array([0.0, 0.0, 1.0])
+    part = Box(380.0, 80.0, 1000.0, 700.0, 0.8)  # 620 px, inside the frame
+    solver = PatternPoseSolver(PAD, CAMERA)
+    alone = solver.observe([("pad", part)], 1.0, gravity)  # without a height: a pose, and a wrong one
+    assert alone is not None and alone.translation_cam_m[2] > 0.65 * 1.25
+    assert solver.observe([("pad", part)], 1.0, gravity, height_m=0.65) is None
+    assert solver.outer_boxes_cut_by_height == 1
+    # A box across nearly the whole frame, short of its edges: the size agrees with the height
+    # (1270 px of 1240 expected), but a ring that big cannot be in the frame whole.
+    wide = Box(5.0, 4.0, 1275.0, 716.0, 0.8)
+    assert solver.observe([("pad", wide)], 1.0, gravity) is not None
+    assert solver.observe([("pad", wide)], 1.0, gravity, height_m=0.65) is None
+    assert solver.outer_boxes_cut_by_height == 2
+    markers = [b for b in _boxes(r, t, with_outer=False)]
+    obs = solver.observe(markers + [("pad", part)], 1.0, gravity, height_m=0.65)
+    assert obs is not None and obs.heading_known
+    assert abs(obs.translation_cam_m[2] - 0.65) < 0.05

@@ -87,6 +87,8 @@ class LandingResult:
     height_sources: dict[str, int] = field(default_factory=dict)
     # What the safety checker saw (obstacle tracks and their closest approach), where it says.
     safety: dict = field(default_factory=dict)
+    # What perception did with the frames (PerceptionPipeline.counters).
+    perception: dict = field(default_factory=dict)
 
     @property
     def landed(self) -> bool:
@@ -635,6 +637,10 @@ class LandingStateMachine:
         finally:
             listener.close()
 
+    def _perception_counters(self) -> dict:
+        counters = getattr(self.pipeline, "counters", None)
+        return counters() if callable(counters) else {}
+
     async def run(self) -> LandingResult:
         self.started_t = self.now()
         await self.link.wait_ready()
@@ -671,4 +677,4 @@ class LandingStateMachine:
         summary = getattr(self.safety, "summary", None)
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
                              self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
-                             summary() if summary is not None else {})
+                             summary() if summary is not None else {}, self._perception_counters())

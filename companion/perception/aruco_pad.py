@@ -43,7 +43,8 @@ class ArucoPadDetector:
                 found[i] = c.reshape(4, 2).astype(np.float64)
         return found
 
-    def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None) -> PadObservation | None:
+    def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None,
+               height_m: float | None = None) -> PadObservation | None:
         markers = self.detect_markers(image)
         if not markers:
             return None

@@ -40,8 +40,11 @@ MATCH_DIAMETERS = 0.6
 HIGH_ALTITUDE_QUALITY = 0.35
 EDGE_PX = 2.0  # a box this close to the edge of what was looked at is cut by it
 NMS_IOU = 0.45
-# An outer box smaller than this fraction of what the small patterns' size implies is not the whole ring.
+# An outer box smaller than this fraction of what the small patterns' size, or the measured
+# height, implies is not the whole ring.
 SIZE_AGREEMENT = 0.75
+# A ray this close to the pad's plane (cosine to the down direction) gives no useful range.
+MIN_RAY_DOWN_COSINE = 0.2
 MIN_REFINE_RADIUS_PX = 5.0  # smaller patterns keep the network's centre
 REFINE_WINDOW_RADII = 1.6  # the window around a small pattern for its refinement, in ring radii
 OUTER_FEATURE = 6  # features_seen id of the outer pattern (the small ones are 0..5)
@@ -56,19 +59,22 @@ class PatternPoseSolver:
         self.last_algorithm = ""
         self._shape = pad.triangle_shape()
         self._marker_obj = np.column_stack([pad.marker_centres_m, np.zeros(6)])
+        self.outer_boxes_cut_by_height = 0  # outer boxes too small for the measured height
 
-    def observe(self, boxes: list[tuple[str, Box]], timestamp: float, gravity_cam=None) -> PadObservation | None:
+    def observe(self, boxes: list[tuple[str, Box]], timestamp: float, gravity_cam=None,
+                height_m: float | None = None) -> PadObservation | None:
         """The paper's switching rule picks the algorithm. Beyond it: if that one gives nothing, the
         other is tried; and a triangle inside the chosen pad's box is used whatever the count (a
         second pad or a spurious box in view pushes N past 7, and the paper would then discard a
-        visible triangle and the heading with it)."""
+        visible triangle and the heading with it). height_m: the camera's measured height above
+        the pad's plane, if known (see _consistent_pads)."""
         pads = [b for lab, b in boxes if lab == "pad"]
         markers = [b for lab, b in boxes if lab == "marker"]
         self.last_algorithm = choose_algorithm(len(boxes))
         if self.last_algorithm == "low":
             return self._low_altitude(markers, pads, timestamp, gravity_cam) or \
-                self._high_altitude(self._consistent_pads(pads, markers), timestamp, gravity_cam)
-        pads = self._consistent_pads(pads, markers)
+                self._high_altitude(self._consistent_pads(pads, markers, gravity_cam, height_m), timestamp, gravity_cam)
+        pads = self._consistent_pads(pads, markers, gravity_cam, height_m)
         high = self._high_altitude(pads, timestamp, gravity_cam)
         chosen = best_pad_box(pads)
         inside = markers
@@ -77,14 +83,46 @@ class PatternPoseSolver:
         low = self._low_altitude(inside, pads, timestamp, gravity_cam) if len(inside) >= 3 else None
         return low or high
 
-    def _consistent_pads(self, pads: list[Box], markers: list[Box]) -> list[Box]:
-        """Outer boxes whose size agrees with the small patterns' (an outer ring bigger than the
-        view comes out as a smaller box that does not touch the edge: its size would lie about
-        the range). Those that disagree are kept, marked as cut."""
-        if not markers or not pads:
+    def _consistent_pads(self, pads: list[Box], markers: list[Box], gravity_cam=None, height_m: float | None = None) -> list[Box]:
+        """Outer boxes whose size agrees with the small patterns' and with the measured height (an
+        outer ring bigger than the view comes out as a smaller box that does not touch the edge:
+        its size would lie about the range, and its centre about the pad's). Those that disagree
+        are kept, marked as cut. The height matters where no small pattern is seen: close up, the
+        small patterns drop out for a frame or two and only part of the ring is boxed."""
+        if not pads:
             return pads
-        expected = float(np.median([m.diameter for m in markers])) * self.pad.pad_ring_radius_m / self.pad.marker_ring_radius_m
-        return [p if p.diameter > SIZE_AGREEMENT * expected else Box(p.x1, p.y1, p.x2, p.y2, p.score, True) for p in pads]
+        by_markers = 0.0
+        if markers:
+            by_markers = float(np.median([m.diameter for m in markers])) * self.pad.pad_ring_radius_m / self.pad.marker_ring_radius_m
+        out = []
+        for p in pads:
+            at_height = self._ring_diameter_at_height(p, gravity_cam, height_m)
+            # A ring bigger than the frame cannot be seen whole, whatever its box: the network
+            # may end a cut ring's box a few pixels short of the frame's edge.
+            fits = at_height <= min(self.camera.width, self.camera.height)
+            if fits and p.diameter > SIZE_AGREEMENT * max(by_markers, at_height):
+                out.append(p)
+                continue
+            if not markers:
+                self.outer_boxes_cut_by_height += 1
+            out.append(Box(p.x1, p.y1, p.x2, p.y2, p.score, True))
+        return out
+
+    def _ring_diameter_at_height(self, box: Box, gravity_cam, height_m: float | None) -> float:
+        """The outer ring's image diameter (px) if the box's centre is on a level pad height_m
+        below the camera; 0 if unknown. Its size goes with the depth along the optical axis (the
+        direction along the image plane is not foreshortened): for the ray (x, y, 1) of the box's
+        centre, that depth is height_m / (ray . down)."""
+        if height_m is None or not np.isfinite(height_m) or height_m <= 0:
+            return 0.0
+        down = np.asarray(gravity_cam, float) if gravity_cam is not None else np.array([0.0, 0.0, 1.0])
+        down = down / np.linalg.norm(down)
+        ideal = self.camera.undistort_points(box.centre[None])[0]
+        ray = np.linalg.inv(self.camera.matrix) @ np.array([ideal[0], ideal[1], 1.0])
+        along = float(ray @ down)
+        if along < MIN_RAY_DOWN_COSINE * float(np.linalg.norm(ray)):
+            return 0.0
+        return self.camera.fx * 2 * self.pad.pad_ring_radius_m * along / height_m
 
     def _low_altitude(self, markers: list[Box], pads: list[Box], t: float, gravity_cam) -> PadObservation | None:
         if gravity_cam is not None:  # in flight: match on the boxes as a level camera sees them
@@ -260,9 +298,14 @@ class PatternPadDetector:
         side = max(self.window_px, WINDOW_BOX_FACTOR * max(x2 - x1, y2 - y1))
         self.window = ((x1 + x2) / 2, (y1 + y2) / 2, side)
 
-    def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None) -> PadObservation | None:
+    @property
+    def counters(self) -> dict[str, int]:
+        return {"outer_ring_parts_dropped": self.solver.outer_boxes_cut_by_height}
+
+    def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None,
+               height_m: float | None = None) -> PadObservation | None:
         boxes = self.detect_boxes(image)
         self.last_boxes = boxes
-        obs = self.solver.observe(boxes, timestamp, gravity_cam)
+        obs = self.solver.observe(boxes, timestamp, gravity_cam, height_m)
         self._update_window(obs.box_px if obs is not None else None)
         return obs
