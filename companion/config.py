@@ -376,8 +376,13 @@ class EstimationConfig(Strict):
     vision target estimator and ArduPilot's PLND_LAG do). Off only for comparison."""
     camera_latency_s: Annotated[float, Field(ge=0, le=1.0)] = 0.0
     """For cameras that give no capture time (OpenCV VideoCapture): exposure-to-arrival delay."""
+    pad_motion: Literal["fixed", "moving"] = "fixed"
+    """fixed: the pad stands still, and the estimator gives it no velocity (a glitch close up cannot
+    become a drift that the blind last metre would follow). moving: a pad on a vehicle or a boat;
+    the estimator tracks its velocity and the controller follows it (PX4's LTEST_MODE makes the
+    same choice)."""
     target_acceleration_m_s2: NonNegFloat = 0.15
-    """How fast the pad's own velocity may change (a pad on a vehicle), m/s^2, 1-sigma."""
+    """How fast a moving pad's velocity may change, m/s^2, 1-sigma (pad_motion: moving)."""
     height_source: Literal["auto", "pnp", "similar_triangles", "rangefinder"] = "auto"
     """Height above the pad: best available source, or one forced."""
 

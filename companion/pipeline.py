@@ -58,7 +58,7 @@ class PerceptionPipeline:
         self.history = history
         self.mount = mount
         self.cfg = estimation or EstimationConfig()
-        self.estimator = TargetEstimator(self.cfg.target_acceleration_m_s2)
+        self.estimator = TargetEstimator(self.cfg.target_acceleration_m_s2, moving=self.cfg.pad_motion == "moving")
         self.last_frame_t = -math.inf
         self.last_observation: PadObservation | None = None
         self.last_measurement: PadMeasurement | None = None

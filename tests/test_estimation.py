@@ -28,13 +28,34 @@ def test_static_pad_estimate_converges_and_its_sigma_shrinks():
 
 def test_moving_pad_velocity_is_estimated_and_the_estimate_is_predicted_to_now():
     rng = np.random.default_rng(2)
-    est = TargetEstimator(acceleration_sigma_m_s2=0.3)
+    est = TargetEstimator(acceleration_sigma_m_s2=0.3, moving=True)
     for k in range(150):
         t = k / 30
         est.add(meas(t, 1.0 + rng.normal(0, 0.03), 0.5 * t + rng.normal(0, 0.03)))
     e = est.estimate(5.0 + 0.5)  # half a second after the last frame
     assert e.velocity_ne == pytest.approx([0.0, 0.5], abs=0.06)
     assert e.position_ned[1] == pytest.approx(0.5 * 5.5, abs=0.08)
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_a_glitch_close_up_moves_a_fixed_pad_once_but_becomes_a_drift_of_a_moving_one(moving):
+    """The windy pattern landing's old miss: six measurements 12 cm off, then the pad out of view
+    while the vehicle descends blind for 2.3 s. A moving pad's estimator takes the jump for a
+    velocity and carries it along; a fixed pad's has no velocity to carry."""
+    rng = np.random.default_rng(5)
+    est = TargetEstimator(acceleration_sigma_m_s2=0.15, moving=moving)
+    for k in range(300):  # 10 s of a still pad
+        est.add(meas(k / 30, 3.0 + rng.normal(0, 0.01), 1.0 + rng.normal(0, 0.01), sigma=0.02))
+    for k in range(6):
+        est.add(meas(10.0 + k / 30, 3.0, 1.12, sigma=0.03))
+    after_glitch = est.estimate(10.0 + 5 / 30).position_ned[1]
+    e = est.estimate(12.5)
+    if moving:
+        assert e.velocity_ne[1] > 0.03 and e.position_ned[1] > after_glitch + 0.1
+    else:
+        assert np.all(e.velocity_ne == 0.0)
+        assert e.position_ned[1] == pytest.approx(after_glitch)
+        assert after_glitch < 1.08
 
 
 def test_outliers_are_gated_and_a_persistent_jump_restarts_the_estimate():

@@ -2,8 +2,9 @@
 
 Each pad observation (camera frame) becomes a measurement in NED using the vehicle's pose at
 the frame's capture time and the camera mount. A Kalman filter (filterpy) with state
-[n, e, d, vn, ve] fuses them: constant velocity horizontally (a pad on a moving vehicle), a
-random walk vertically, measurement noise growing with range. The estimate is predicted
+[n, e, d, vn, ve] fuses them: for a moving pad (on a vehicle) constant velocity horizontally;
+for a fixed one no velocity at all (it stays zero), a slow random walk instead; a random walk
+vertically; measurement noise growing with range. The estimate is predicted
 forward to the time it is asked for, so the controller acts on where the pad is now.
 """
 
@@ -26,6 +27,9 @@ MEAS_SIGMA_BASE_M = 0.01
 MEAS_SIGMA_PER_M = 0.006
 # Vertical random walk (absorbs baro / local-frame drift), m^2/s.
 VERTICAL_NOISE_M2_S = 0.01
+# A fixed pad's horizontal random walk (absorbs the local frame's drift against the ground: GPS,
+# the autopilot's estimator), m^2/s: 2 cm in a second (the simulator's GPS drift needs a fifth of it).
+FIXED_PAD_DRIFT_M2_S = 0.0004
 INITIAL_VELOCITY_SIGMA_M_S = 0.5
 # Measurements further than this many sigmas from the estimate are outliers; this many in a
 # row mean the estimate itself is wrong and it restarts.
@@ -86,8 +90,10 @@ def _transition(dt: float) -> np.ndarray:
 
 
 class TargetEstimator:
-    def __init__(self, acceleration_sigma_m_s2: float = 0.3) -> None:
+    def __init__(self, acceleration_sigma_m_s2: float = 0.3, moving: bool = False) -> None:
+        """moving: the pad may move (constant-velocity model); else it has no velocity."""
         self.accel_sigma = acceleration_sigma_m_s2
+        self.moving = moving
         self._kf: KalmanFilter | None = None
         self._t = 0.0
         self._heading: float | None = None
@@ -99,9 +105,12 @@ class TargetEstimator:
         q = np.zeros((5, 5))
         if dt <= 0:
             return q
-        pair = Q_discrete_white_noise(dim=2, dt=dt, var=self.accel_sigma**2)
-        for i, j in ((0, 3), (1, 4)):
-            q[np.ix_([i, j], [i, j])] = pair
+        if self.moving:
+            pair = Q_discrete_white_noise(dim=2, dt=dt, var=self.accel_sigma**2)
+            for i, j in ((0, 3), (1, 4)):
+                q[np.ix_([i, j], [i, j])] = pair
+        else:
+            q[0, 0] = q[1, 1] = FIXED_PAD_DRIFT_M2_S * dt
         q[2, 2] = VERTICAL_NOISE_M2_S * dt
         return q
 
@@ -109,7 +118,8 @@ class TargetEstimator:
         kf = KalmanFilter(dim_x=5, dim_z=3)
         kf.x = np.array([*m.pad_ned, 0.0, 0.0]).reshape(5, 1)
         kf.H = np.hstack([np.eye(3), np.zeros((3, 2))])
-        kf.P = np.diag([*(np.full(3, max(m.sigma_m, 0.05) ** 2 * 4.0)), *(np.full(2, INITIAL_VELOCITY_SIGMA_M_S**2))])
+        velocity_sigma = INITIAL_VELOCITY_SIGMA_M_S if self.moving else 0.0  # a fixed pad's velocity stays zero
+        kf.P = np.diag([*(np.full(3, max(m.sigma_m, 0.05) ** 2 * 4.0)), *(np.full(2, velocity_sigma**2))])
         self._kf = kf
         self._t = m.t
         if m.pad_heading is not None:  # a restart keeps a heading already seen
