@@ -174,8 +174,8 @@ class PerceptionPipeline:
     def _camera_height_hint(self, pose, rangefinder_m: float | None) -> float | None:
         """The camera's height above the pad's plane by the rangefinder, which lets the detector
         tell part of a feature from the whole of it. Not the estimate's height: that comes from
-        the same detector, and a wrong first range (a loose box from 30 m is 30 % short) would
-        then reject every right one after it."""
+        the same detector, and a wrong first range (the first, loose boxes from 30 m are 20-40 %
+        short) would then reject every right one after it."""
         if rangefinder_m is None or not math.isfinite(rangefinder_m):
             return None
         r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)

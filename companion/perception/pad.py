@@ -42,8 +42,8 @@ class PadDetector(Protocol):
     def detect(self, image: np.ndarray, timestamp: float, gravity_cam: np.ndarray | None = None,
                height_m: float | None = None) -> PadObservation | None:
         """gravity_cam: the down direction in the camera frame, if known, to resolve pose ambiguity.
-        height_m: the camera's height above the pad's plane from another source (the rangefinder,
-        else the estimate), if known, to tell a whole feature from part of one."""
+        height_m: the camera's height above the pad's plane from another sensor (the rangefinder),
+        if known, to tell a whole feature from part of one."""
         ...
 
 

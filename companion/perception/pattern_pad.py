@@ -59,7 +59,7 @@ class PatternPoseSolver:
         self.last_algorithm = ""
         self._shape = pad.triangle_shape()
         self._marker_obj = np.column_stack([pad.marker_centres_m, np.zeros(6)])
-        self.outer_boxes_cut_by_height = 0  # outer boxes too small for the measured height
+        self.outer_boxes_cut_by_height = 0  # lone outer boxes that the measured height shows to be part of the ring
 
     def observe(self, boxes: list[tuple[str, Box]], timestamp: float, gravity_cam=None,
                 height_m: float | None = None) -> PadObservation | None:
