@@ -19,8 +19,8 @@ import numpy as np
 
 from .config import CameraMount, EstimationConfig
 from .estimation.box_tracker import BoxTrack
-from .estimation.ranging import (RANGEFINDER_MAX_AGE_S, RANGEFINDER_MAX_TILT_RAD, HeightChoice,
-                                 camera_height_similar_triangles, choose_height)
+from .estimation.ranging import (RANGEFINDER_MAX_AGE_S, HeightChoice, camera_height_similar_triangles, choose_height,
+                                 rangefinder_level_m)
 from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
@@ -44,6 +44,11 @@ BORDER_PX = 3.0  # an obstacle box this close to the image border is cut by it
 PRINT_MATCH_IOU = 0.5
 # ...in a pad frame captured at most this far apart (the vehicle barely moves meanwhile).
 PRINT_MATCH_MAX_DT_S = 0.3
+
+
+def _tilt(r_nb: np.ndarray) -> float:
+    """The vehicle's tilt from level (rad), from its body-to-NED rotation."""
+    return math.acos(max(-1.0, min(1.0, float(r_nb[2, 2]))))
 
 
 class PerceptionPipeline:
@@ -98,16 +103,13 @@ class PerceptionPipeline:
                 pass
         self.frames.stop()
 
-    def _gravity_in_camera(self, pose) -> np.ndarray:
-        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
-        return (r_nb @ self._r_bc).T @ np.array([0.0, 0.0, 1.0])
-
     def process(self, image: np.ndarray, stamp: float) -> PadObservation | None:
         """One frame through detection and estimation (runs in a worker thread)."""
         pose = self.history.pose_at(stamp)
-        gravity = self._gravity_in_camera(pose) if pose is not None else None
+        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw) if pose is not None else None
+        gravity = (r_nb @ self._r_bc).T @ np.array([0.0, 0.0, 1.0]) if r_nb is not None else None
         rangefinder = self._rangefinder_at(stamp)
-        height = self._camera_height_hint(pose, rangefinder) if pose is not None else None
+        height = self._camera_height_hint(r_nb, rangefinder) if r_nb is not None else None
         obs = self.detector.detect(image, stamp, gravity, height)
         self.frames_processed += 1
         if obs is None or pose is None or not self._track_box(obs):
@@ -116,7 +118,7 @@ class PerceptionPipeline:
                 self.recorder.frame(stamp, [], None, None)
             return None
         self._report_look(image, stamp, obs)
-        m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose, rangefinder)
+        m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose, r_nb, gravity, rangefinder)
         with self._lock:
             self.last_observation = obs
             self.last_measurement = m
@@ -127,6 +129,7 @@ class PerceptionPipeline:
             self.recorder.frame(stamp, obs.features_seen, estimate, self.last_height.source if self.last_height else None)
         return obs
 
+    @property
     def counters(self) -> dict[str, int]:
         """What perception did with the frames, for the flight summary."""
         return {"frames": self.frames_processed, "pad_found": self.detections, "rejected_by_track": self.rejected_by_track,
@@ -171,31 +174,27 @@ class PerceptionPipeline:
             return None
         return reading[1]
 
-    def _camera_height_hint(self, pose, rangefinder_m: float | None) -> float | None:
+    def _camera_height_hint(self, r_nb: np.ndarray, rangefinder_m: float | None) -> float | None:
         """The camera's height above the pad's plane by the rangefinder, which lets the detector
         tell part of a feature from the whole of it. Not the estimate's height: that comes from
         the same detector, and a wrong first range (the first, loose boxes from 30 m are 20-40 %
         short) would then reject every right one after it."""
-        if rangefinder_m is None or not math.isfinite(rangefinder_m):
-            return None
-        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
-        tilt = math.acos(max(-1.0, min(1.0, r_nb[2, 2])))
-        if tilt >= RANGEFINDER_MAX_TILT_RAD:
-            return None
-        offset_down = float((r_nb @ np.asarray(self.mount.offset_frd_m))[2])
-        return rangefinder_m * math.cos(tilt) - offset_down
+        level = rangefinder_level_m(rangefinder_m, _tilt(r_nb))
+        return None if level is None else level - self._offset_down(r_nb)
 
-    def _with_chosen_height(self, m: PadMeasurement, obs: PadObservation, pose, rf: float | None) -> PadMeasurement:
+    def _offset_down(self, r_nb: np.ndarray) -> float:
+        """How far below the vehicle's reference point the camera is, metres (NED down)."""
+        return float((r_nb @ np.asarray(self.mount.offset_frd_m))[2])
+
+    def _with_chosen_height(self, m: PadMeasurement, obs: PadObservation, pose, r_nb: np.ndarray, down_cam: np.ndarray,
+                            rf: float | None) -> PadMeasurement:
         """Replace the measurement's height by the best source (PnP, similar triangles, rangefinder)."""
-        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
-        down_cam = (r_nb @ self._r_bc).T @ np.array([0.0, 0.0, 1.0])
-        offset_down = float((r_nb @ np.asarray(self.mount.offset_frd_m))[2])
+        offset_down = self._offset_down(r_nb)
         similar = None
         if self.camera is not None:
             cam_h = camera_height_similar_triangles(self.camera, obs.object_points, obs.image_points, down_cam)
             similar = None if cam_h is None else cam_h + offset_down
-        tilt = math.acos(max(-1.0, min(1.0, r_nb[2, 2])))
-        choice = choose_height(m.height_above_pad_m, similar, len(obs.features_seen), rf, tilt, self.cfg.height_source)
+        choice = choose_height(m.height_above_pad_m, similar, len(obs.features_seen), rf, _tilt(r_nb), self.cfg.height_source)
         if self.last_height is None or choice.source != self.last_height.source:
             log.info("height above pad from %s (%.2f m)", choice.source, choice.height_m)
         self.last_height = choice

@@ -61,6 +61,14 @@ class HeightChoice:
     source: str  # "rangefinder", "pnp" or "similar_triangles"
 
 
+def rangefinder_level_m(rangefinder_m: float | None, tilt_rad: float) -> float | None:
+    """The rangefinder's reading as a height (level distance), or None if there is none or the
+    vehicle is tilted too far for it to point at the pad."""
+    if rangefinder_m is None or not math.isfinite(rangefinder_m) or tilt_rad >= RANGEFINDER_MAX_TILT_RAD:
+        return None
+    return rangefinder_m * math.cos(tilt_rad)
+
+
 def choose_height(pnp_m: float, similar_m: float | None, features: int, rangefinder_m: float | None,
                   tilt_rad: float, forced: str = "auto") -> HeightChoice:
     """The height to use for one measurement, and where it came from."""
@@ -70,9 +78,8 @@ def choose_height(pnp_m: float, similar_m: float | None, features: int, rangefin
         return HeightChoice(pnp_m, "pnp")
     if forced == "similar_triangles" and similar_m is not None:
         return HeightChoice(similar_m, "similar_triangles")
-    usable_rf = (rangefinder_m is not None and math.isfinite(rangefinder_m) and tilt_rad < RANGEFINDER_MAX_TILT_RAD)
-    if usable_rf:
-        level = rangefinder_m * math.cos(tilt_rad)
+    level = rangefinder_level_m(rangefinder_m, tilt_rad)
+    if level is not None:
         if forced == "rangefinder" or abs(level - vision) <= RANGEFINDER_AGREEMENT * max(vision, 1.0):
             return HeightChoice(level, "rangefinder")
     return HeightChoice(vision, vision_source)

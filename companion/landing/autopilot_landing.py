@@ -147,7 +147,7 @@ class AutopilotLandingMachine(LandingStateMachine):
         summary = getattr(self.safety, "summary", None)
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
                              self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
-                             summary() if summary is not None else {}, self._perception_counters())
+                             summary() if summary is not None else {}, dict(getattr(self.pipeline, "counters", {})))
 
     async def _loop(self) -> None:
         runners = {Phase.ACQUIRE: self.run_state_acquire, Phase.CENTER_DESCEND: self.run_state_precision_land,

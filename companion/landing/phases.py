@@ -637,10 +637,6 @@ class LandingStateMachine:
         finally:
             listener.close()
 
-    def _perception_counters(self) -> dict:
-        counters = getattr(self.pipeline, "counters", None)
-        return counters() if callable(counters) else {}
-
     async def run(self) -> LandingResult:
         self.started_t = self.now()
         await self.link.wait_ready()
@@ -677,4 +673,4 @@ class LandingStateMachine:
         summary = getattr(self.safety, "summary", None)
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
                              self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
-                             summary() if summary is not None else {}, self._perception_counters())
+                             summary() if summary is not None else {}, dict(getattr(self.pipeline, "counters", {})))

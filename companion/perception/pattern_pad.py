@@ -108,6 +108,11 @@ class PatternPoseSolver:
             out.append(Box(p.x1, p.y1, p.x2, p.y2, p.score, True))
         return out
 
+    def _ray(self, pixel: np.ndarray) -> np.ndarray:
+        """The camera ray (x, y, 1) through a distorted pixel."""
+        ideal = self.camera.undistort_points(np.asarray(pixel, float)[None])[0]
+        return np.linalg.inv(self.camera.matrix) @ np.array([ideal[0], ideal[1], 1.0])
+
     def _ring_diameter_at_height(self, box: Box, gravity_cam, height_m: float | None) -> float:
         """The outer ring's image diameter (px) if the box's centre is on a level pad height_m
         below the camera; 0 if unknown. Its size goes with the depth along the optical axis (the
@@ -117,8 +122,7 @@ class PatternPoseSolver:
             return 0.0
         down = np.asarray(gravity_cam, float) if gravity_cam is not None else np.array([0.0, 0.0, 1.0])
         down = down / np.linalg.norm(down)
-        ideal = self.camera.undistort_points(box.centre[None])[0]
-        ray = np.linalg.inv(self.camera.matrix) @ np.array([ideal[0], ideal[1], 1.0])
+        ray = self._ray(box.centre)
         along = float(ray @ down)
         if along < MIN_RAY_DOWN_COSINE * float(np.linalg.norm(ray)):
             return 0.0
@@ -178,8 +182,7 @@ class PatternPoseSolver:
         box = best_pad_box(pads)
         if box is None or box.truncated:  # a cut ring's size gives no range
             return None
-        ray = self.camera.undistort_points(box.centre[None])[0]
-        ray = np.linalg.inv(self.camera.matrix) @ np.array([ray[0], ray[1], 1.0])
+        ray = self._ray(box.centre)
         ray /= np.linalg.norm(ray)
         # Similar triangles on the ring: its diameter seen at range r is f * D / r pixels.
         rng = self.camera.fx * 2 * self.pad.pad_ring_radius_m / max(box.diameter, 1.0)
