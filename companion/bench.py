@@ -104,8 +104,8 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
     stage("target estimator (measurement + Kalman update)",
           lambda op: est.add(measurement_from_observation(op[0], op[1], mount)), observations)
     ctl = CenteringController(loaded.mission.descent, loaded.vehicle)
-    stage("centering controller (PID + cone)", lambda k: ctl.horizontal(k * 0.02, np.array([0.1, -0.05]), 3.0),
-          list(range(frames)))
+    stage("centering controller (PID + gust observer)",
+          lambda k: ctl.command(k * 0.02, np.array([0.1, -0.05]), 3.0, np.zeros(2), np.array([0.05, 0.02])), list(range(frames)))
     return results
 
 

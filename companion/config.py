@@ -82,6 +82,9 @@ class VehicleConfig(Strict):
     """Descent speed never commanded above."""
     max_yaw_rate_deg_s: PositiveFloat = 45.0
     """Yaw rate never commanded above."""
+    velocity_response_s: PositiveFloat = 0.4
+    """Time constant of the autopilot's horizontal velocity loop, setpoint to velocity (s): the
+    gust rejection's model of it. About 1 / MPC_XY_VEL_P_ACC on PX4; 0.2-0.6 s all work."""
 
 
 # --------------------------------------------------------------------------- mission
@@ -217,9 +220,23 @@ class PidConfig(Strict):
     """m/s contribution"""
 
 
+class GustRejectionConfig(Strict):
+    enabled: bool = True
+    """Command against the horizontal push that the autopilot's velocity loop has not yet taken out
+    (a gust), estimated from the measured velocity and a model of that loop (vehicle
+    velocity_response_s). Used while centering over the pad and in the touchdown."""
+    filter_s: PositiveFloat = 0.15
+    """Low-pass time constant of the push estimate: shorter follows gusts faster, longer passes less
+    velocity noise."""
+    max_correction_m_s: PositiveFloat = 1.0
+    """The correction is never faster than this."""
+
+
 class DescentConfig(Strict):
     pid: PidConfig = PidConfig()
     """Gains of the horizontal centering PID (seed 000 Eq. 4)."""
+    gust_rejection: GustRejectionConfig = GustRejectionConfig()
+    """Disturbance observer on the autopilot's velocity loop, for the centering and the touchdown."""
     speed_gain_per_s: PositiveFloat = 0.25
     """Descent speed = clamp(gain * height, min, max)."""
     min_speed_m_s: PositiveFloat = 0.25

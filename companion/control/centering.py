@@ -8,6 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import DescentConfig, VehicleConfig
+from .gust import GustObserver
 from .pid import Pid
 
 GOTO_GAIN_PER_S = 0.8
@@ -43,9 +44,13 @@ class CenteringController:
         self.vehicle = vehicle
         p = cfg.pid
         self.pid = Pid(p.kp, p.ki, p.kd, p.integral_limit, cfg.max_horizontal_speed_m_s)
+        g = cfg.gust_rejection
+        self.gust = GustObserver(vehicle.velocity_response_s, g.filter_s, g.max_correction_m_s) if g.enabled else None
 
     def reset(self) -> None:
         self.pid.reset()
+        if self.gust is not None:
+            self.gust.reset()
 
     def cone_radius(self, height_m: float) -> float:
         return self.cfg.cone_radius_at_pad_m + self.cfg.cone_slope * max(height_m, 0.0)
@@ -61,6 +66,15 @@ class CenteringController:
             max(MIN_CENTRING_SPEED_M_S, HORIZONTAL_SPEED_PER_M_HEIGHT * height_m),
         )
         return self.pid.step(t, error_ne)
+
+    def command(self, t: float, error_ne: np.ndarray, height_m: float, pad_velocity_ne: np.ndarray,
+                vehicle_velocity_ne: np.ndarray) -> np.ndarray:
+        """Horizontal velocity setpoint over the pad: the pad's own velocity fed forward, the PID on
+        the error, less the gust push the autopilot has not taken out."""
+        wanted = np.asarray(pad_velocity_ne, float) + self.horizontal(t, error_ne, height_m)
+        if self.gust is None:
+            return wanted
+        return self.gust.correct(t, wanted, vehicle_velocity_ne, self.vehicle.max_horizontal_speed_m_s)
 
     def inside_cone(self, error_ne: np.ndarray, height_m: float) -> bool:
         return float(np.linalg.norm(error_ne)) <= self.cone_radius(height_m)

@@ -427,7 +427,7 @@ class LandingStateMachine:
         pos = self.position()
         error = est.position_ned[:2] - pos[:2]
         height = self.height_above_pad()
-        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
+        vel_h = self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned)
         if not est.heading_known:
             # The pad's heading shows only from closer (the pattern pad's triangle): descend, centred.
             floor = al.heading_search_min_height_m
@@ -464,8 +464,9 @@ class LandingStateMachine:
             return
         pos = self.position()
         error = est.position_ned[:2] - pos[:2]
-        # The pad's own velocity (a pad on a moving vehicle) is fed forward; the PID closes the rest.
-        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
+        # The pad's own velocity (a pad on a moving vehicle) is fed forward, the PID closes the rest
+        # and the gust observer takes out the push the autopilot's loop has not.
+        vel_h = self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned)
         centred = self.centering.inside_cone(error, height)
         certain = est.horizontal_sigma_m < self.centering.cone_radius(height)
         recent = blind or est.age(self.now()) < d.max_estimate_age_s
@@ -535,7 +536,7 @@ class LandingStateMachine:
             await self.switch_to_safety_hold(verdict.reason)
             return
         error = est.position_ned[:2] - pos[:2]
-        vel_h = est.velocity_ne + self.centering.horizontal(self.now(), error, height)
+        vel_h = self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned)
         # A gust that pushes the vehicle well off the pad pauses the final descent until it is
         # back (below the pause height the legs are all but down: finish).
         pause = height > TOUCHDOWN_NO_PAUSE_BELOW_M and not self.centering.inside_cone(error, height)
