@@ -97,7 +97,7 @@ TEST_DIR = REPO / "data" / "pattern_test"
 ABLATION_EPOCHS = 2
 PAD_INPUT = 416
 EXPERIMENTS = {
-    "ayolox-base": Experiment("ayolox-base", epochs=28, no_mosaic_last_epochs=5, l1_loss=True, input_size=PAD_INPUT,
+    "ayolox-base": Experiment("ayolox-base", epochs=44, no_mosaic_last_epochs=5, l1_loss=True, input_size=PAD_INPUT,
                               flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True,
                               output=REPO / "data" / "pattern_train" / "ayolox-base.onnx"),
     "ayolox": Experiment("ayolox", init_from="ayolox-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
