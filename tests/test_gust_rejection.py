@@ -37,6 +37,7 @@ def test_a_steady_push_is_estimated_and_commanded_against_within_the_limit():
         model = model + STEP_S / 0.4 * (cmd - model)
     assert obs.push_ne == pytest.approx(push, abs=0.01)
     assert cmd == pytest.approx(-push, abs=0.01)
+    assert obs.correct(119 * STEP_S, np.zeros(2), model + push, limit_m_s=5.0) == pytest.approx(cmd)  # same tick again
     strong = GustObserver(response_s=0.4, filter_s=0.15, max_correction_m_s=0.5)
     for k in range(60):
         cmd = strong.correct(k * STEP_S, np.zeros(2), np.array([3.0, 0.0]), limit_m_s=5.0)

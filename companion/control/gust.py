@@ -37,7 +37,9 @@ class GustObserver:
         if not np.all(np.isfinite(v)):  # no velocity reading (yet): nothing to correct with
             self.reset()
             return self._limited(np.asarray(setpoint_ne, float)[:2], limit_m_s)
-        if dt is None or dt <= 0.0 or dt > MAX_GAP_S or self._model_ne is None:
+        if dt is not None and dt <= 0.0:  # a second call in the same tick: the same correction
+            return self._limited(np.asarray(setpoint_ne, float)[:2] - self.push_ne, limit_m_s)
+        if dt is None or dt > MAX_GAP_S or self._model_ne is None:
             self.push_ne = np.zeros(2)
             self._model_ne = v.copy()
         else:
