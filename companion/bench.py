@@ -82,7 +82,7 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
         return (rot_ned_from_body(p.roll, p.pitch, p.yaw) @ r_bc).T @ np.array([0.0, 0.0, 1.0])
 
     if loaded.mission.pad.type == "pattern":
-        # The budget is per 640x480 frame through the network's 320 px input.
+        # The budget is per 640x480 frame through the network's tracking input (416 px).
         small = [cv2.resize(v[0], (640, 480), interpolation=cv2.INTER_AREA) for v in views]
         stage(f"pattern detector network (640x480, {detector.track.input_size} px input, {threads} thr)",
               detector.track.detect, small)

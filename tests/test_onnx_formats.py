@@ -7,7 +7,8 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from companion.errors import ModelFileError
-from companion.perception.onnx_models import OnnxDetector
+from companion.perception.onnx_models import (NanoDetDecoder, OnnxDetector, UltralyticsDecoder, Yolov5Decoder,
+                                              YoloxDecoder)
 
 LABELS = ["person", "car", "dog"]
 SIZE = 64
@@ -78,3 +79,20 @@ def test_a_model_of_the_wrong_layout_is_named_with_both_shapes(tmp_path):
     assert "v5.onnx" in msg and "expected" in msg and "(1, 10, 8)" in msg
     with pytest.raises(ModelFileError, match="unknown format"):
         OnnxDetector(path, LABELS, "detr")
+
+
+@pytest.mark.parametrize("decoder, rgb, mean, std", [
+    (YoloxDecoder(32, 2), False, 0.0, 1.0),
+    (UltralyticsDecoder(32, 2), True, 0.0, 255.0),
+    (Yolov5Decoder(32, 2), True, 0.0, 255.0),
+    (NanoDetDecoder(32, 2), False, NanoDetDecoder.MEAN_BGR, NanoDetDecoder.STD_BGR),
+])
+def test_each_format_gets_its_pixels_as_one_contiguous_nchw_float_tensor(decoder, rgb, mean, std):
+    img = np.random.default_rng(0).integers(0, 256, (32, 32, 3), dtype=np.uint8)
+    img[0, 0] = (10, 20, 30)  # B, G, R
+    x = decoder.preprocess(img)
+    expected = ((img[..., ::-1] if rgb else img).astype(np.float32) - mean) / std
+    assert x.shape == (1, 3, 32, 32) and x.dtype == np.float32 and x.flags["C_CONTIGUOUS"]
+    np.testing.assert_allclose(x[0].transpose(1, 2, 0), expected, rtol=1e-6)
+    first = 30.0 if rgb else 10.0
+    assert x[0, 0, 0, 0] == pytest.approx((first - np.ravel(mean)[0]) / np.ravel(std)[0])
