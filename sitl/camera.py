@@ -155,6 +155,9 @@ def _camera_main(truth_array, pad_ned, pad_heading, camera_json, mount_json, pad
     shm = shared_memory.SharedMemory(name=shm_name)
     shape = (SLOTS, camera.height, camera.width, 3)
     frames = np.ndarray(shape, np.uint8, buffer=shm.buf)
+    # Started beside the vehicle: render nothing until it has published where it is (time > 0).
+    while truth_array[0] <= 0.0 and not stop.is_set():
+        time.sleep(POLL_S)
     ready.set()
     seq = 0
     try:
@@ -198,7 +201,15 @@ class SimulatedCamera:
         self.frames = SharedMemoryFrames(self)
 
     def start(self) -> "SimulatedCamera":
+        return self.launch().wait_started()
+
+    def launch(self) -> "SimulatedCamera":
+        """Start the process without waiting for it; it may start before the vehicle has."""
         self._proc.start()
+        return self
+
+    def wait_started(self) -> "SimulatedCamera":
+        """Until the camera renders: set up, and the vehicle's truth published."""
         if not self._ready.wait(START_TIMEOUT_S):
             self._proc.kill()
             raise RuntimeError("simulated camera did not start")

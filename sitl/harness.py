@@ -103,7 +103,15 @@ class SimulatedVehicle:
         self._record: FlightRecord | None = None
 
     def start(self) -> "SimulatedVehicle":
+        return self.launch().wait_started()
+
+    def launch(self) -> "SimulatedVehicle":
+        """Start the process without waiting for it (the other devices can start meanwhile)."""
         self._proc.start()
+        return self
+
+    def wait_started(self) -> "SimulatedVehicle":
+        """Until the autopilot listens on its port."""
         if not self._pipe.poll(START_TIMEOUT_S):
             self._proc.kill()
             raise RuntimeError("fake autopilot did not start")
@@ -135,9 +143,21 @@ class SimulatedVehicle:
         """Act as the pilot: switch the flight mode from the 'RC' side."""
         self._pipe.send(("pilot_set_mode", mode))
 
+    @property
+    def started(self) -> bool:
+        return self.port is not None
+
+    def kill(self) -> None:
+        """End a vehicle that was launched but never waited for (it has no record to give)."""
+        if self._proc.is_alive():
+            self._proc.kill()
+        self._proc.join(timeout=5.0)
+
     def stop(self) -> FlightRecord:
         if self._record is not None:
             return self._record
+        if not self.started:
+            raise RuntimeError("fake autopilot stopped before it had started")
         self._pipe.send(("stop",))
         record = None
         if self._pipe.poll(10.0):

@@ -80,13 +80,16 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
     companion_cores, sim_cores = split_cores()
     own_cores = os.sched_getaffinity(0) if companion_cores else None
     watch = FreezeWatch(companion_cores).start()
-    vehicle = SimulatedVehicle(scenario, loaded).start()
-    pin(vehicle.pid, sim_cores)
+    # The vehicle and the camera start side by side (each takes a second or two to set up).
+    vehicle = SimulatedVehicle(scenario, loaded).launch()
     pin(0, companion_cores)  # this process runs the companion, as its own computer would
-    camera = video = node = None
+    camera = video = node = link = None
     result, error = None, None
-    link = MavsdkLink(vehicle.url, loaded.mission.link)
     try:
+        camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
+                                 loaded.mission.pad, scenario).launch()
+        vehicle.wait_started()
+        pin(vehicle.pid, sim_cores)
         if scenario.ground_node is not None:
             # The node by the pad reports traffic straight to the companion's listener.
             port = free_udp_port()
@@ -94,13 +97,13 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
             node = SimulatedGroundNode(vehicle.truth_array, scenario, scenario_path, vehicle.pad_ned, vehicle.home_ref,
                                        [f"udpout:127.0.0.1:{port}"]).start()
             pin(node.pid, sim_cores)
-        camera = SimulatedCamera(vehicle, true_camera(loaded, scenario, scenario_path), loaded.vehicle.camera_mount,
-                                 loaded.mission.pad, scenario).start()
+        camera.wait_started()
         pin(camera.pid, sim_cores)
         if video_path is not None:
             video = camera.frames.tap = VideoRecorder(video_path, scenario.camera.fps)
         if on_started is not None:
             on_started(vehicle)
+        link = MavsdkLink(vehicle.url, loaded.mission.link)
         await link.connect()
         obstacle_cfg = loaded.mission.safety.obstacles
         detector = GroundTruthObstacleDetector(camera, set(obstacle_cfg.classes)) \
@@ -111,15 +114,20 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
     except asyncio.TimeoutError:
         error = f"scenario time limit of {scenario.time_limit_s:.0f} s reached"
     finally:
-        await link.close()
+        if link is not None:
+            await link.close()
         if camera is not None:
             camera.stop()
         node_record = node.stop() if node is not None else None
         if video is not None:
             video.close()
-        record = vehicle.stop()
-        record.raw["companion_core_freezes"] = watch.stop()
+        freezes = watch.stop()
         pin(0, own_cores)
+        if vehicle.started:
+            record = vehicle.stop()
+            record.raw["companion_core_freezes"] = freezes
+        else:  # it failed to start, or something before it did: that error goes on
+            vehicle.kill()
     outcome = SimOutcome(result, record, error, node_record)
     if recorder is not None:
         traj = record.raw["trajectory"][::5]

@@ -131,3 +131,30 @@ def test_telemetry_reports_biased_gps_position(autopilot):
     assert abs(ds.current_distance - 1000) <= 10
     for name in ("GLOBAL_POSITION_INT", "ATTITUDE", "SYS_STATUS", "BATTERY_STATUS", "GPS_RAW_INT", "HOME_POSITION"):
         assert gcs.recv_match(type=name, blocking=True, timeout=3) is not None, name
+
+
+def test_a_device_that_fails_to_start_ends_the_simulation_with_its_error_and_no_vehicle_left(demo_mission, monkeypatch):
+    """The vehicle and the camera start side by side: the camera's error comes out, and the
+    vehicle, launched but never waited for, is ended rather than asked for a record."""
+    import asyncio
+
+    import sitl.run as run
+    from sitl.scenario import load_scenario
+
+    launched = []
+
+    class Vehicle(run.SimulatedVehicle):
+        def launch(self):
+            launched.append(self)
+            return super().launch()
+
+    def broken_camera(*_args, **_kw):
+        raise RuntimeError("camera config broken")
+
+    monkeypatch.setattr(run, "SimulatedVehicle", Vehicle)
+    monkeypatch.setattr(run, "SimulatedCamera", broken_camera)
+    scenario, path = load_scenario("calm")
+    with pytest.raises(RuntimeError, match="camera config broken"):
+        asyncio.run(run.simulate(demo_mission, scenario, path))
+    (vehicle,) = launched
+    assert not vehicle.started and not vehicle._proc.is_alive()
