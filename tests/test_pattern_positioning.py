@@ -139,3 +139,39 @@ def test_part_of_the_outer_ring_alone_close_up_gives_no_pose():
     obs = solver.observe(markers + [("pad", part)], 1.0, gravity, height_m=0.65)
     assert obs is not None and obs.heading_known
     assert abs(obs.translation_cam_m[2] - 0.65) < 0.05
+
+
+def test_the_triangle_found_is_the_best_candidate_within_tolerance_of_all_triples_and_apexes():
+    """find_triangle scores all candidates at once: it must pick what trying each triple and apex
+    in turn picks (the smallest largest deviation within tolerance, the first of equals)."""
+    import itertools
+
+    from companion.perception.pattern_positioning import TRIANGLE_TOLERANCE, find_triangle, triangle_deviation
+
+    shape = PAD.triangle_shape()
+    unit = PAD.marker_centres_m[:, :2] / PAD.marker_ring_radius_m
+    rng = np.random.default_rng(3)
+    found = 0
+    for _ in range(300):
+        size, origin = rng.uniform(8, 60), rng.uniform(100, 500, 2)
+        n = int(rng.integers(3, 9))
+        centres = [origin + unit[i] * size / 2 if i < 6 else origin + rng.uniform(-5, 5, 2) * size for i in range(n)]
+        centres = np.array(centres) + rng.normal(0, 0.02 * size, (n, 2))
+        diameters = size * rng.uniform(0.9, 1.1, n)
+        boxes = [Box(x - d / 2, y - d / 2, x + d / 2, y + d / 2, 0.9) for (x, y), d in zip(centres, diameters)]
+        centres, diameters = np.array([b.centre for b in boxes]), np.array([b.diameter for b in boxes])
+        best = None
+        for triple in itertools.combinations(range(n), 3):
+            for apex in triple:
+                a, b = (i for i in triple if i != apex)
+                err = float(np.max(triangle_deviation(centres, diameters, apex, a, b, *shape) / np.asarray(TRIANGLE_TOLERANCE)))
+                if err <= 1.0 and (best is None or err < best[0]):
+                    best = (err, apex, {a, b})
+        match = find_triangle(boxes, shape)
+        if best is None:
+            assert match is None
+            continue
+        found += 1
+        assert match.apex == best[1] and {match.base_left, match.base_right} == best[2]
+        assert match.error == pytest.approx(best[0])
+    assert found > 100  # most of these hold the pad's triangle

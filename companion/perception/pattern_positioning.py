@@ -24,6 +24,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -116,17 +117,35 @@ class TriangleMatch:
         return math.degrees(math.atan2(-d[0], d[1]))
 
 
+def triangle_deviations(centres: np.ndarray, diameters: np.ndarray, apex: np.ndarray, a: np.ndarray, b: np.ndarray,
+                        base_over_leg: float, leg_over_diameter: float) -> np.ndarray:
+    """For each candidate (apex[k], a[k], b[k]) (index arrays into centres), its three deviations
+    (K, 3): how unequal the legs are, base / leg against the pad's, leg / diameter against the pad's."""
+    l1 = np.linalg.norm(centres[a] - centres[apex], axis=-1)
+    l2 = np.linalg.norm(centres[b] - centres[apex], axis=-1)
+    leg = (l1 + l2) / 2
+    base = np.linalg.norm(centres[a] - centres[b], axis=-1)
+    diameter = (diameters[apex] + diameters[a] + diameters[b]) / 3
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = np.column_stack([np.abs(l1 - l2) / leg, np.abs(base / leg - base_over_leg) / base_over_leg,
+                               np.abs(leg / diameter - leg_over_diameter) / leg_over_diameter])
+    out[(leg <= 0) | (diameter <= 0)] = np.inf
+    return out
+
+
 def triangle_deviation(centres: np.ndarray, diameters: np.ndarray, apex: int, a: int, b: int,
                        base_over_leg: float, leg_over_diameter: float) -> np.ndarray:
-    l1 = np.linalg.norm(centres[a] - centres[apex])
-    l2 = np.linalg.norm(centres[b] - centres[apex])
-    leg = (l1 + l2) / 2
-    base = np.linalg.norm(centres[a] - centres[b])
-    diameter = float(np.mean(diameters[[apex, a, b]]))
-    if leg <= 0 or diameter <= 0:
-        return np.array([np.inf, np.inf, np.inf])
-    return np.array([abs(l1 - l2) / leg, abs(base / leg - base_over_leg) / base_over_leg,
-                     abs(leg / diameter - leg_over_diameter) / leg_over_diameter])
+    """triangle_deviations of one candidate: (3,)."""
+    return triangle_deviations(centres, diameters, np.array([apex]), np.array([a]), np.array([b]),
+                               base_over_leg, leg_over_diameter)[0]
+
+
+@lru_cache(maxsize=16)
+def _candidates(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every triple of n boxes with each of its three as the apex: (apex, a, b) index arrays."""
+    rows = [(apex, *(i for i in triple if i != apex)) for triple in itertools.combinations(range(n), 3) for apex in triple]
+    apex, a, b = np.array(rows, int).T
+    return apex, a, b
 
 
 def find_triangle(markers: list[Box], shape: tuple[float, float],
@@ -135,23 +154,18 @@ def find_triangle(markers: list[Box], shape: tuple[float, float],
     """The pad's isosceles triangle among the small-pattern boxes; shape is the pad's
     (base / leg, leg / ring diameter), from PatternPadGeometry.triangle_shape(). levelled: the
     same boxes through level_boxes, to match on (with LEVELLED_TOLERANCE); the pixels reported
-    stay the image's."""
+    stay the image's. All candidates are scored at once (N boxes: 3 x C(N, 3) of them)."""
     if len(markers) < 3:
         return None
     compared = levelled if levelled is not None else markers
     centres = np.array([m.centre for m in compared])
     diameters = np.array([m.diameter for m in compared])
-    tol = np.asarray(tolerance)
-    best = None
-    for triple in itertools.combinations(range(len(markers)), 3):
-        for apex in triple:
-            a, b = (i for i in triple if i != apex)
-            err = float(np.max(triangle_deviation(centres, diameters, apex, a, b, *shape) / tol))
-            if err <= 1.0 and (best is None or err < best[0]):
-                best = (err, apex, a, b)
-    if best is None:
+    apexes, others_a, others_b = _candidates(len(markers))
+    errors = np.max(triangle_deviations(centres, diameters, apexes, others_a, others_b, *shape) / np.asarray(tolerance), axis=1)
+    k = int(np.argmin(errors))  # the first of equals, as a loop over the candidates in order would keep
+    if not errors[k] <= 1.0:
         return None
-    err, apex, a, b = best
+    err, apex, a, b = float(errors[k]), int(apexes[k]), int(others_a[k]), int(others_b[k])
     centres = np.array([m.centre for m in markers])
     mid = (centres[a] + centres[b]) / 2
     d = mid - centres[apex]
