@@ -221,9 +221,12 @@ class YoloxDecoder:
 
     def decode(self, outputs, score_thr):
         out = _single_output(outputs)
-        xy = (out[:, :2] + self.grid) * self.stride
-        wh = np.exp(np.clip(out[:, 2:4], -10, 10)) * self.stride
-        return _xywh_scores(np.column_stack([xy, wh]), out[:, 5:] * out[:, 4:5], score_thr)
+        scores = out[:, 5:] * out[:, 4:5]
+        keep = scores.max(axis=1) > score_thr  # boxes only for the cells that may be kept
+        out, grid, stride = out[keep], self.grid[keep], self.stride[keep]
+        xy = (out[:, :2] + grid) * stride
+        wh = np.exp(np.clip(out[:, 2:4], -10, 10)) * stride
+        return _xywh_scores(np.column_stack([xy, wh]), scores[keep], score_thr)
 
 
 def _xywh_scores(xywh: np.ndarray, scores: np.ndarray, score_thr: float):
