@@ -222,6 +222,28 @@ def paste_pad(img: np.ndarray, pose: PadPose, geometry: PatternPadGeometry, rng:
     return True
 
 
+def pad_footprint(pose: PadPose, geometry: PatternPadGeometry, size: int) -> np.ndarray:
+    """The image pixels (size x size, bool) that the printed pad covers."""
+    corners = np.array([[1, -1], [1, 1], [-1, 1], [-1, -1]], float) * geometry.size_m / 2
+    uv, _ = pose.project(corners)
+    mask = np.zeros((size, size), np.uint8)
+    cv2.fillPoly(mask, [np.round(uv).astype(np.int32)], 1)
+    return mask > 0
+
+
+def scene_labels(poses: list[PadPose], geometry: PatternPadGeometry, size: int, occluded: np.ndarray | None) -> list[Label]:
+    """The rings' labels of the pads pasted in this order: a pad pasted later lies on top, so what
+    it covers of an earlier one is hidden as the occluders are (occluded: their mask, or None)."""
+    labels = []
+    for i, pose in enumerate(poses):
+        hidden = occluded
+        for later in poses[i + 1:]:
+            cover = pad_footprint(later, geometry, size)
+            hidden = cover if hidden is None else hidden | cover
+        labels += ring_labels(pose, geometry, size, hidden)
+    return labels
+
+
 def _ring_samples(radius: float, n_r: int = 6, n_a: int = 16) -> np.ndarray:
     """Points over a disc (for visibility) and on its rim (for the box)."""
     rr, aa = np.meshgrid(np.linspace(0.15, 1.0, n_r) * radius, np.linspace(0, 2 * np.pi, n_a, endpoint=False))
@@ -345,7 +367,7 @@ def render_scene(rng: np.random.Generator, geometry: PatternPadGeometry = DEFAUL
     if poses and rng.random() < conditions.occlusion_probability:
         uv, _ = poses[0].project(np.zeros((1, 2)))
         occluded = _occluders(img, rng, np.clip(uv[0], 0, size - 1))
-    labels = [lab for p in poses for lab in ring_labels(p, geometry, size, occluded)]
+    labels = scene_labels(poses, geometry, size, occluded)
     img = degrade(_lighting(img, rng, conditions), rng, conditions)
     return img, labels
 
