@@ -89,15 +89,16 @@ TEST_DIR = REPO / "data" / "pattern_test"
 # detector cuts a 320 px window around the pad at full resolution and enlarges it 1.3x into its
 # 416 px input (PatternPadConfig.tracking_window_px), so that a small pattern a few pixels wide
 # spans more of the stride-8 grid (the misses and loose boxes were the smallest patterns and pads).
-# ayolox-base: 28 epochs on 256 px windows of those scenes (cheap steps; mosaic off and the L1 box
+# ayolox-base: 44 epochs on 256 px windows of those scenes (cheap steps; mosaic off and the L1 box
 # loss for the last 5). ayolox: 4 epochs from those weights on whole scenes, the exported input:
 # a pad that fills the view is seen whole only there.
 # (9 whole-scene epochs instead of 4 scored lower: mAP 68.6 against 69.4 %, the small boxes looser.)
 # (A neck path down to stride 4, stride4_width=32, 0.44 M, scored lower too: mAP 69.1, 16.2 ms per frame.)
+# (Backbone and neck 1.25x wider, widths 20/30/60/100/140 and neck 60, left untrained: exported
+# untrained, its network takes 1.4-1.75x the shipped one's time on the 2-core AMD EPYC, 19-26 ms at the
+# 416 input, past the 15 ms per-frame budget there.)
 ABLATION_EPOCHS = 2
 PAD_INPUT = 416
-WIDE_WIDTHS = (20, 30, 60, 100, 140)
-WIDE_NECK = 60
 EXPERIMENTS = {
     "ayolox-base": Experiment("ayolox-base", epochs=44, no_mosaic_last_epochs=5, l1_loss=True, input_size=PAD_INPUT,
                               flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True,
@@ -105,17 +106,6 @@ EXPERIMENTS = {
     "ayolox": Experiment("ayolox", init_from="ayolox-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
                          learning_rate=1e-3, warmup_epochs=0.05, input_size=PAD_INPUT, train_size=PAD_INPUT,
                          flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True),
-    # A candidate, not the shipped model: the same two stages, backbone and neck 1.25x wider, for
-    # more confidence on the small pads (where the gap to seed 000's figures is). It writes beside
-    # the data; the shipped model changes only when a candidate scores higher.
-    "ayolox-wide-base": Experiment("ayolox-wide-base", epochs=44, no_mosaic_last_epochs=5, l1_loss=True,
-                                   widths=WIDE_WIDTHS, neck_width=WIDE_NECK, input_size=PAD_INPUT, flops_size=PAD_INPUT,
-                                   channels_last=True, bf16=True, cache_scenes=True,
-                                   output=REPO / "data" / "pattern_train" / "ayolox-wide-base.onnx"),
-    "ayolox-wide": Experiment("ayolox-wide", init_from="ayolox-wide-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
-                              widths=WIDE_WIDTHS, neck_width=WIDE_NECK, learning_rate=1e-3, warmup_epochs=0.05,
-                              input_size=PAD_INPUT, train_size=PAD_INPUT, flops_size=PAD_INPUT, channels_last=True,
-                              bf16=True, cache_scenes=True, output=REPO / "data" / "pattern_train" / "ayolox-wide.onnx"),
     "ablation-cbam": Experiment("ablation-cbam", epochs=ABLATION_EPOCHS, output=PAD_MODEL_DIR / "ablation" / "cbam.onnx"),
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),
