@@ -199,11 +199,15 @@ def random_pose(rng: np.random.Generator, geometry: PatternPadGeometry, size: in
     return PadPose(k, rot, t)
 
 
+def pad_corners(geometry: PatternPadGeometry) -> np.ndarray:
+    """The printed sheet's corners in the pad's plane (m), in order round it."""
+    return np.array([[1, -1], [1, 1], [-1, 1], [-1, -1]], float) * geometry.size_m / 2
+
+
 def paste_pad(img: np.ndarray, pose: PadPose, geometry: PatternPadGeometry, rng: np.random.Generator) -> bool:
     """Warp the printed pad into img; False if the pose puts it behind or edge-on to the camera."""
     size_m = geometry.size_m
-    corners = np.array([[1, -1], [1, 1], [-1, 1], [-1, -1]], float) * size_m / 2
-    _, z = pose.project(corners)
+    _, z = pose.project(pad_corners(geometry))
     if np.any(z < 0.05):
         return False
     levels = _pad_pyramid(size_m)
@@ -224,8 +228,7 @@ def paste_pad(img: np.ndarray, pose: PadPose, geometry: PatternPadGeometry, rng:
 
 def pad_footprint(pose: PadPose, geometry: PatternPadGeometry, size: int) -> np.ndarray:
     """The image pixels (size x size, bool) that the printed pad covers."""
-    corners = np.array([[1, -1], [1, 1], [-1, 1], [-1, -1]], float) * geometry.size_m / 2
-    uv, _ = pose.project(corners)
+    uv, _ = pose.project(pad_corners(geometry))
     mask = np.zeros((size, size), np.uint8)
     cv2.fillPoly(mask, [np.round(uv).astype(np.int32)], 1)
     return mask > 0
