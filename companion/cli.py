@@ -664,7 +664,7 @@ def evaluate_models(task, models, test_dir, threads, json_out, score, input_size
 def _evaluate_task(task, models, test_dir, threads, score, input_size):
     from pathlib import Path
 
-    from .training.evaluation import evaluate, format_table
+    from .training.evaluation import PAD_NMS_IOU, evaluate, format_table
     from .training.experiment import EXPERIMENTS, STAGES, TEST_DIR, TEST_IMAGES, TEST_SEED
     from .training.synthetic import HARD_CONDITIONS, write_dataset
 
@@ -690,7 +690,8 @@ def _evaluate_task(task, models, test_dir, threads, score, input_size):
             sys.exit(2)
     rows = [evaluate(n, p, test, input_size=input_size, threads=threads) for n, p in named]
     click.echo(f"test set: {test} (held-out seed, harder conditions; 320 px scenes letterboxed into each model's "
-               f"input); GFLOPs at that input; latency: median per 640x480 frame, {threads} threads")
+               f"input); detections with NMS at IoU {PAD_NMS_IOU}, as the product's pad detector runs it; GFLOPs at "
+               f"that input; latency: median per 640x480 frame, {threads} threads")
     click.echo(format_table(rows))
     return rows
 

@@ -177,3 +177,27 @@ def test_a_broken_model_record_is_named(tmp_path):
     model.with_suffix(".json").write_text("{not json")
     with pytest.raises(ModelFileError, match="m.json: not a readable model record"):
         model_input_size(model)
+
+
+def test_the_evaluation_scores_the_boxes_the_products_detector_gives(detector, tmp_path):
+    """companion eval measures the model as the product runs it: above the product's score
+    threshold, the evaluated detections are the tracking network's (same NMS, same input)."""
+    from companion.training.evaluation import coco_detections, model_input_size
+    from companion.training.synthetic import HARD_CONDITIONS, write_dataset
+
+    write_dataset(tmp_path, 6, seed=21, conditions=HARD_CONDITIONS, progress=False)
+    size = model_input_size(DEFAULT_PATTERN_MODEL)
+    results = coco_detections(DEFAULT_PATTERN_MODEL, tmp_path, size, threads=1, progress=False)
+    threshold = detector.track.score_threshold
+    import cv2
+
+    compared = 0
+    for k in range(6):
+        img = cv2.imread(str(tmp_path / "images" / f"{k:06d}.jpg"))
+        ours = sorted((d.class_id + 1, *np.round(d.box, 3)) for d in detector.track.detect(img))
+        evaluated = sorted((r["category_id"], *np.round([r["bbox"][0], r["bbox"][1], r["bbox"][0] + r["bbox"][2],
+                                                         r["bbox"][1] + r["bbox"][3]], 3))
+                           for r in results if r["image_id"] == k + 1 and r["score"] >= threshold)
+        assert evaluated == ours
+        compared += len(ours)
+    assert compared >= 6  # the scenes hold pads and markers to compare

@@ -20,9 +20,14 @@ import numpy as np
 
 from ..errors import ModelFileError
 from ..perception.onnx_models import OnnxDetector
+from ..perception.pattern_pad import NMS_IOU as PAD_NMS_IOU
 from .synthetic import CLASSES
 
 EVAL_SCORE_THRESHOLD = 0.001  # AP needs the whole precision-recall curve
+# Non-maximum suppression as the product runs each model: the pad detector's own (PAD_NMS_IOU);
+# the drone figures keep the 0.6 they were published with (the observer runs OnnxDetector's 0.5,
+# then merges parts of one drone, distinct_drones).
+DRONE_EVAL_NMS_IOU = 0.6
 LATENCY_FRAME = (640, 480)
 
 
@@ -47,10 +52,11 @@ class EvalRow:
 
 
 def coco_detections(model: Path, test_dir: Path, input_size: int, threads: int, progress: bool = True,
-                    classes: tuple[str, ...] = CLASSES) -> list[dict]:
+                    classes: tuple[str, ...] = CLASSES, iou_threshold: float = PAD_NMS_IOU) -> list[dict]:
     from tqdm import tqdm
 
-    det = OnnxDetector(model, list(classes), "yolox", threads, EVAL_SCORE_THRESHOLD, iou_threshold=0.6, input_size=input_size)
+    det = OnnxDetector(model, list(classes), "yolox", threads, EVAL_SCORE_THRESHOLD, iou_threshold=iou_threshold,
+                       input_size=input_size)
     coco = json.loads((test_dir / "annotations.json").read_text())
     results = []
     for im in tqdm(coco["images"], desc=f"evaluating {model.name}", unit="img", disable=not progress):
@@ -238,7 +244,7 @@ def evaluate_drone(name: str, model: Path, test_dir: Path, input_size: int, fram
     """One row of the Table 3 layout: size and cost (from the model's .json record, or meta's),
     P / R / F1 at `score`, pycocotools mAP50 and mAP50:95, latency per frame."""
     model = Path(model)
-    results = coco_detections(model, test_dir, input_size, threads, progress, classes)
+    results = coco_detections(model, test_dir, input_size, threads, progress, classes, DRONE_EVAL_NMS_IOU)
     stats, _ = coco_metrics(test_dir, results, classes)
     p, r, f1 = precision_recall(test_dir, results, score)
     info = model_record(Path(meta) if meta else model.with_suffix(".json"))
