@@ -565,7 +565,9 @@ def replay(source, mission_path, out_dir, no_obstacles):
               help="pattern: the landing pad's scenes; drone: multirotors against the sky (the ground observer)")
 @click.option("--split", type=click.Choice(["train", "test"]), default="train", show_default=True,
               help="train: the training conditions; test: the held-out set (another seed, harder conditions)")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None, help="default: data/<task>_<split>")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
+              help="default: the shipped model's training folder (pattern: its last stage's, data/pattern_train_seed4; "
+                   "the earlier stages train on --seed 1 --images 8000 --out data/pattern_train), or data/<task>_test")
 @click.option("--images", type=int, default=None, help="default: the experiment's count")
 @click.option("--seed", type=int, default=None, help="default: the split's seed")
 def make_dataset(task, split, out_dir, images, seed):

@@ -64,6 +64,9 @@ class Experiment:
     # A fine-tuning stage: start from the final EMA weights of this experiment (trained first when
     # its checkpoint is missing or unfinished) instead of from random weights.
     init_from: str | None = None
+    # Fold BatchNorm into the convolutions and keep it frozen in this stage (fine-tuning the network
+    # as exported): the stage may then start from its parent's ONNX export as well as from its checkpoint.
+    fold_bn: bool = False
     calibration_images: int = 100
 
 
@@ -85,13 +88,16 @@ TEST_DIR = REPO / "data" / "pattern_test"
 
 # The shipped model, and seed 000's Table 4 ablation (CBAM on / off) as a pair with one shorter
 # recipe: the pair is the controlled comparison; the shipped model has the longer schedule.
-# The shipped model is trained in two stages, on the 320 px scenes enlarged to 416 px: the
+# The shipped model is trained in three stages, on the 320 px scenes enlarged to 416 px: the
 # detector cuts a 320 px window around the pad at full resolution and enlarges it 1.3x into its
 # 416 px input (PatternPadConfig.tracking_window_px), so that a small pattern a few pixels wide
 # spans more of the stride-8 grid (the misses and loose boxes were the smallest patterns and pads).
 # ayolox-base: 44 epochs on 256 px windows of those scenes (cheap steps; mosaic off and the L1 box
-# loss for the last 5). ayolox: 4 epochs from those weights on whole scenes, the exported input:
-# a pad that fills the view is seen whole only there.
+# loss for the last 5). ayolox-whole: 4 epochs from those weights on whole scenes, the exported
+# input: a pad that fills the view is seen whole only there (shipped as `ayolox` until 2026-12-18).
+# ayolox: 4 epochs from those weights, BatchNorm folded and frozen, on 16,000 scenes of another
+# seed that the earlier stages never saw (more scenes rather than more passes over the same ones),
+# in float32 (no bfloat16 in hardware on the AMD machine it was trained on).
 # (9 whole-scene epochs instead of 4 scored lower: mAP 68.6 against 69.4 %, the small boxes looser.)
 # (A neck path down to stride 4, stride4_width=32, 0.44 M, scored lower too: mAP 69.1, 16.2 ms per frame.)
 # (Backbone and neck 1.25x wider, widths 20/30/60/100/140 and neck 60, left untrained: exported
@@ -103,9 +109,14 @@ EXPERIMENTS = {
     "ayolox-base": Experiment("ayolox-base", epochs=44, no_mosaic_last_epochs=5, l1_loss=True, input_size=PAD_INPUT,
                               flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True,
                               output=REPO / "data" / "pattern_train" / "ayolox-base.onnx"),
-    "ayolox": Experiment("ayolox", init_from="ayolox-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
-                         learning_rate=1e-3, warmup_epochs=0.05, input_size=PAD_INPUT, train_size=PAD_INPUT,
-                         flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True),
+    "ayolox-whole": Experiment("ayolox-whole", init_from="ayolox-base", epochs=4, no_mosaic_last_epochs=4, l1_loss=True,
+                               learning_rate=1e-3, warmup_epochs=0.05, input_size=PAD_INPUT, train_size=PAD_INPUT,
+                               flops_size=PAD_INPUT, channels_last=True, bf16=True, cache_scenes=True,
+                               output=REPO / "data" / "pattern_train" / "ayolox-whole.onnx"),
+    "ayolox": Experiment("ayolox", init_from="ayolox-whole", fold_bn=True, epochs=4, no_mosaic_last_epochs=4,
+                         l1_loss=True, learning_rate=5e-4, warmup_epochs=0.05, input_size=PAD_INPUT,
+                         train_size=PAD_INPUT, flops_size=PAD_INPUT, channels_last=True, cache_scenes=True,
+                         train_images=16000, train_seed=4, data_dir=REPO / "data" / "pattern_train_seed4"),
     "ablation-cbam": Experiment("ablation-cbam", epochs=ABLATION_EPOCHS, output=PAD_MODEL_DIR / "ablation" / "cbam.onnx"),
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),

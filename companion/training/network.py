@@ -247,5 +247,38 @@ def grids(size: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.cat(cells).float(), torch.cat(strides)
 
 
+@torch.no_grad()
+def fold_batchnorm(model: nn.Module) -> nn.Module:
+    """Fold every BatchNorm into the convolution before it, as the ONNX export does: the conv keeps
+    the folded kernel, the BN becomes the identity plus the folded bias (mean 0, variance 1 - eps,
+    scale 1). The network computes the same function in eval mode; a stage that trains it with
+    frozen BN (freeze_batchnorm) then has the parameters of the exported graph, whichever file
+    (a checkpoint or an ONNX export) it started from."""
+    for seq in model.modules():
+        children = list(seq.children())
+        for conv, bn in zip(children, children[1:]):
+            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
+                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+                bias = bn.bias - bn.running_mean * scale
+                if conv.bias is not None:
+                    bias = bias + conv.bias * scale
+                    conv.bias.zero_()
+                conv.weight.mul_(scale.reshape(-1, 1, 1, 1))
+                bn.weight.fill_(1.0)
+                bn.bias.copy_(bias)
+                bn.running_mean.zero_()
+                bn.running_var.fill_(1.0 - bn.eps)
+    return model
+
+
+def freeze_batchnorm(model: nn.Module) -> nn.Module:
+    """BatchNorm layers in eval mode (their statistics fixed; scale and bias still learn), for
+    fine-tuning a folded network: batch statistics would undo the fold."""
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.eval()
+    return model
+
+
 def parameter_count(model: nn.Module) -> int:
     return sum(p.numel() for p in model.parameters())

@@ -22,9 +22,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from ..errors import ModelFileError
 from .augment import FILL, affine_window, hsv_jitter, mirror, turn
 from .experiment import Experiment, write_training_set
-from .network import VARIANTS, PatternDetector, grids, parameter_count
+from .network import VARIANTS, PatternDetector, fold_batchnorm, freeze_batchnorm, grids, parameter_count
 
 log = logging.getLogger("companion.training")
 
@@ -351,9 +352,84 @@ def _load_resume_state(exp: Experiment) -> dict:
     return {**state, "ema": saved["model"]}
 
 
-def _stage_weights(exp: Experiment, progress: bool) -> tuple[dict, float]:
-    """The final EMA weights of exp.init_from, and the minutes they took: from its checkpoint when
-    that holds the whole recipe, else trained (resumed, when it stopped part-way) first."""
+def weights_from_onnx(model: PatternDetector, path: Path) -> PatternDetector:
+    """Load the weights of an ONNX export of `model`'s architecture into it, BatchNorm folded
+    (the export folds it; see fold_batchnorm). The exporter writes the convolutions in the order
+    the forward pass runs them, so they are matched in that order, and the result is checked
+    against onnxruntime on one input: a file of another architecture is refused, naming it."""
+    import onnx
+    import onnxruntime as ort
+    from onnx import numpy_helper
+
+    try:
+        graph = onnx.load(str(path)).graph
+    except Exception as exc:
+        raise ModelFileError(f"{path}: not a readable ONNX model ({exc})") from exc
+    tensors = {t.name: numpy_helper.to_array(t) for t in graph.initializer}
+    tensors.update({n.output[0]: numpy_helper.to_array(a.t) for n in graph.node if n.op_type == "Constant"
+                    for a in n.attribute if a.name == "value"})
+    nodes = [n for n in graph.node if n.op_type == "Conv"]
+    ran: list[nn.Conv2d] = []
+    hooks = [m.register_forward_hook(lambda m, *_: ran.append(m)) for m in model.modules() if isinstance(m, nn.Conv2d)]
+    probe = torch.rand(1, 3, 128, 128, generator=torch.Generator().manual_seed(0)) * 255
+    with torch.no_grad():
+        model.eval()(probe)
+    for h in hooks:
+        h.remove()
+    if len(ran) != len(nodes):
+        raise ModelFileError(f"{path}: {len(nodes)} convolutions, the network has {len(ran)}: another architecture")
+    fold_batchnorm(model)
+    bn_after = {}
+    for seq in model.modules():
+        children = list(seq.children())
+        bn_after.update({id(c): b for c, b in zip(children, children[1:])
+                         if isinstance(c, nn.Conv2d) and isinstance(b, nn.BatchNorm2d)})
+    with torch.no_grad():
+        for i, (conv, node) in enumerate(zip(ran, nodes)):
+            weight = tensors.get(node.input[1])
+            bias = tensors.get(node.input[2]) if len(node.input) > 2 else None
+            if weight is None or tuple(weight.shape) != tuple(conv.weight.shape):
+                raise ModelFileError(f"{path}: convolution {i} ({node.name}) has kernel "
+                                     f"{None if weight is None else tuple(weight.shape)}, the network {tuple(conv.weight.shape)}")
+            conv.weight.copy_(torch.from_numpy(weight.copy()))
+            target = bn_after[id(conv)].bias if id(conv) in bn_after else conv.bias
+            if bias is not None:
+                target.copy_(torch.from_numpy(bias.copy()))
+    model.export_mode = True
+    with torch.no_grad():
+        ours = model(probe).numpy()
+    model.export_mode = False
+    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    theirs = session.run(None, {session.get_inputs()[0].name: probe.numpy()})[0]
+    if ours.shape != theirs.shape or not np.allclose(ours, theirs, atol=1e-3, rtol=1e-3):
+        raise ModelFileError(f"{path}: its weights do not reproduce its outputs in this network "
+                             f"(largest difference {np.abs(ours - theirs).max() if ours.shape == theirs.shape else 'shape'}):"
+                             " another architecture")
+    return model
+
+
+def _export_record(parent: Experiment) -> dict | None:
+    """The parent's exported model's record, when its ONNX and JSON exist and the JSON names the
+    parent's recipe (a stage may have been exported under another name or path)."""
+    record_path = parent.output.with_suffix(".json")
+    if not (parent.output.is_file() and record_path.is_file()):
+        return None
+    try:
+        record = json.loads(record_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ModelFileError(f"{record_path}: not a readable model record ({exc})") from exc
+    changed = _recipe_changes(record.get("experiment", {}), parent, ignore=NAMING_FIELDS + RESUMABLE_CHANGES + ("data_dir",))
+    if changed:
+        raise ResumeError(f"{record_path}: not an export of the {parent.name} recipe ({'; '.join(changed)}); "
+                          "delete it to train that stage again")
+    return record
+
+
+def _stage_weights(exp: Experiment, progress: bool) -> tuple[dict, float, str]:
+    """The final EMA weights of exp.init_from, the minutes they took, and where they came from:
+    from its checkpoint when that holds the whole recipe; for a stage that folds BatchNorm
+    (exp.fold_bn), else from its ONNX export when that names the recipe (the same folded
+    weights); else trained (resumed, when it stopped part-way) first."""
     from .experiment import EXPERIMENTS
 
     if exp.init_from not in EXPERIMENTS:
@@ -368,10 +444,16 @@ def _stage_weights(exp: Experiment, progress: bool) -> tuple[dict, float]:
                               "delete it to train that stage again")
         if state["epoch"] >= parent.epochs:
             log.info("%s starts from %s (%d epochs, %.1f min)", exp.name, path, state["epoch"], state["minutes"])
-            return saved["model"], float(state["minutes"])
+            return saved["model"], float(state["minutes"]), f"its checkpoint `{path.name}`"
+    record = _export_record(parent) if exp.fold_bn and state is None else None
+    if record is not None:
+        sha = hashlib.sha256(parent.output.read_bytes()).hexdigest()
+        log.info("%s starts from %s (the export of %s, sha256 %s)", exp.name, parent.output, parent.name, sha[:12])
+        weights = weights_from_onnx(build_model(parent), parent.output).state_dict()
+        return weights, float(record["training_minutes"]), f"its ONNX export (sha256 `{sha}`, BatchNorm folded)"
     log.info("%s starts from %s: training that stage first", exp.name, parent.name)
     summary = train(parent, progress, resume=state is not None)
-    return _read_checkpoint(path)[0]["model"], float(summary["training_minutes"])
+    return _read_checkpoint(path)[0]["model"], float(summary["training_minutes"]), f"its checkpoint `{path.name}`"
 
 
 def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
@@ -391,7 +473,7 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
                     "much longer", exp.name,
                     torch.backends.cpu.get_cpu_capability())
     state = _load_resume_state(exp) if resume else None
-    initial, stage_minutes = _stage_weights(exp, progress) if exp.init_from else (None, 0.0)
+    initial, stage_minutes, initial_source = _stage_weights(exp, progress) if exp.init_from else (None, 0.0, "")
     torch.manual_seed(exp.seed)
     if not (exp.data_dir / "annotations.json").is_file():
         write_training_set(exp, progress)
@@ -405,6 +487,8 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
     model = build_model(exp)
     if initial is not None:
         model.load_state_dict(initial)
+    if exp.fold_bn:
+        fold_batchnorm(model)
     if exp.channels_last:
         model = model.to(memory_format=torch.channels_last)
     ema = ModelEMA(model, exp.ema_decay)
@@ -428,6 +512,8 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
         data.epoch = epoch
         data.mosaic = epoch < exp.epochs - exp.no_mosaic_last_epochs
         model.train()
+        if exp.fold_bn:
+            freeze_batchnorm(model)
         use_l1 = exp.l1_loss and not data.mosaic
         sums = {"loss": 0.0, "box": 0.0, "obj": 0.0, "cls": 0.0, "l1": 0.0}
         bar = tqdm(loader, desc=f"{exp.name} epoch {epoch + 1}/{exp.epochs}", unit="batch", disable=not progress, leave=False)
@@ -470,9 +556,10 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
     summary = {"experiment": {k: str(v) for k, v in asdict(exp).items()}, "parameters": parameter_count(model),
                "gflops": round(gflops(ema.ema, exp.flops_size), 3), "gflops_input": exp.flops_size,
                "training_minutes": round(stage_minutes + minutes, 1),
-               "history": history, "torch": torch.__version__}
+               "history": history, "torch": torch.__version__, "cpu": cpu_name()}
     if exp.init_from:
         summary["stages"] = {exp.init_from: round(stage_minutes, 1), exp.name: round(minutes, 1)}
+        summary["initial_weights"] = initial_source
     exp.output.with_suffix(".json").write_text(json.dumps(summary, indent=1))
     write_provenance(exp, summary)
     return summary
@@ -490,6 +577,25 @@ DATA_SOURCES = {
 }
 
 
+def _relative(path: Path) -> str:
+    from .experiment import REPO
+
+    return str(path.relative_to(REPO)) if path.is_relative_to(REPO) else str(path)
+
+
+def cpu_name() -> str:
+    """The CPU's model name (what the training times were measured on)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
 def write_provenance(exp: Experiment, summary: dict) -> Path:
     """A human-readable record next to the model: how to rebuild it, from what, and what it cost."""
     import hashlib
@@ -502,11 +608,13 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f"# Provenance: {exp.output.name}",
         "",
         f"Trained by this project, `companion train --exp {exp.name}` (torch {summary['torch']}, CPU,"
-        f" {exp.threads} threads, {platform.machine()}; exported {exported}). Do not edit by hand; rerun the command.",
+        f" {exp.threads} threads, {summary.get('cpu', platform.machine())}; exported {exported}). Do not edit by hand;"
+        " rerun the command.",
         "",
         f"- ONNX sha256 `{sha}`; {summary['parameters']} parameters, {summary['gflops']} GFLOPs at {exp.flops_size} px.",
         f"- Data: {exp.train_images} synthetic scenes rendered by `companion make-dataset"
-        f"{' --task drone' if exp.task != 'pattern' else ''} --split train` (seed {exp.train_seed};"
+        f"{' --task drone' if exp.task != 'pattern' else ''} --split train --seed {exp.train_seed} --images"
+        f" {exp.train_images} --out {_relative(exp.data_dir)}` (the training command renders them when missing;"
         f" {DATA_SOURCES[exp.task]}; labels from the rendering). Nothing downloaded.",
         f"- Recipe: {exp.epochs} epochs, batch {exp.batch_size}, AdamW lr {exp.learning_rate} (cosine, warm-up"
         f" {exp.warmup_epochs} epoch), EMA {exp.ema_decay}, mosaic p {exp.mosaic_probability} (off for the last"
@@ -518,9 +626,10 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
             f" {exp.neck_width}{f', neck path to stride 4 ({exp.stride4_width} wide)' if exp.stride4_width else ''},"
             f" classes {exp.classes}.")] if exp.task != "pattern" or exp.stride4_width else []),
         *([f"- Fine-tuned from `companion train --exp {exp.init_from}` (trained first by this command when missing);"
-           f" learning rate {exp.learning_rate} here."] if exp.init_from else []),
+           f" learning rate {exp.learning_rate} here; started from {summary.get('initial_weights', 'its checkpoint')}"
+           f"{'; BatchNorm folded into the convolutions and frozen' if exp.fold_bn else ''}."] if exp.init_from else []),
         f"- Training time: {summary['training_minutes']} min"
-        f"{' (' + ', '.join(f'{k} {v} min' for k, v in summary['stages'].items()) + ')' if 'stages' in summary else ''};"
+        f"{' (' + ', '.join(f'{k} {v} min' for k, v in summary['stages'].items()) + '; each stage timed on the machine that trained it)' if 'stages' in summary else ''};"
         f" last epoch's mean loss {last.get('loss')}.",
         f"- Full record: `{exp.output.with_suffix('.json').name}` (per-epoch losses and times).",
         "- Licence: the project's (MIT); the weights derive from no third-party model.",
