@@ -15,6 +15,7 @@ from companion.perception.pattern_positioning import (
     Box,
     find_triangle,
     level_boxes,
+    triangle_candidates,
     triangle_deviations,
 )
 
@@ -111,10 +112,9 @@ def test_no_other_triple_comes_within_the_tolerance_from_any_view(with_attitude)
         centres = np.array([b.centre for b in boxes])
         diameters = np.array([b.diameter for b in boxes])
         # Every triple with each of its three as the apex, but the designed triangle itself.
-        others = [(apex, *(i for i in triple if i != apex)) for triple in itertools.combinations(range(len(boxes)), 3)
-                  for apex in triple if (apex, *sorted(set(triple) - {apex})) != (0, 1, 2)]
-        apex, a, b = np.array(others).T
-        deviations = triangle_deviations(centres, diameters, apex, a, b, *shape)
+        apex, a, b = triangle_candidates(len(boxes))
+        other = ~((apex == 0) & (a == 1) & (b == 2))
+        deviations = triangle_deviations(centres, diameters, apex[other], a[other], b[other], *shape)
         closest = min(closest, float(np.min(np.max(deviations / tol, axis=1))))
     assert closest > 1.0, f"another triple came within the tolerance ({closest:.2f} of it)"
 

@@ -141,7 +141,7 @@ def triangle_deviation(centres: np.ndarray, diameters: np.ndarray, apex: int, a:
 
 
 @lru_cache(maxsize=16)
-def _candidates(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def triangle_candidates(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Every triple of n boxes with each of its three as the apex: (apex, a, b) index arrays."""
     rows = [(apex, *(i for i in triple if i != apex)) for triple in itertools.combinations(range(n), 3) for apex in triple]
     apex, a, b = np.array(rows, int).T
@@ -160,7 +160,7 @@ def find_triangle(markers: list[Box], shape: tuple[float, float],
     compared = levelled if levelled is not None else markers
     centres = np.array([m.centre for m in compared])
     diameters = np.array([m.diameter for m in compared])
-    apexes, others_a, others_b = _candidates(len(markers))
+    apexes, others_a, others_b = triangle_candidates(len(markers))
     errors = np.max(triangle_deviations(centres, diameters, apexes, others_a, others_b, *shape) / np.asarray(tolerance), axis=1)
     k = int(np.argmin(errors))  # the first of equals, as a loop over the candidates in order would keep
     if not errors[k] <= 1.0:

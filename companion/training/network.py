@@ -247,6 +247,15 @@ def grids(size: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.cat(cells).float(), torch.cat(strides)
 
 
+def conv_bn_pairs(model: nn.Module) -> list[tuple[nn.Conv2d, nn.BatchNorm2d]]:
+    """Every convolution with the BatchNorm that follows it in a Sequential (as in ConvBnAct)."""
+    pairs = []
+    for seq in model.modules():
+        children = list(seq.children())
+        pairs += [(c, b) for c, b in zip(children, children[1:]) if isinstance(c, nn.Conv2d) and isinstance(b, nn.BatchNorm2d)]
+    return pairs
+
+
 @torch.no_grad()
 def fold_batchnorm(model: nn.Module) -> nn.Module:
     """Fold every BatchNorm into the convolution before it, as the ONNX export does: the conv keeps
@@ -254,20 +263,17 @@ def fold_batchnorm(model: nn.Module) -> nn.Module:
     scale 1). The network computes the same function in eval mode; a stage that trains it with
     frozen BN (freeze_batchnorm) then has the parameters of the exported graph, whichever file
     (a checkpoint or an ONNX export) it started from."""
-    for seq in model.modules():
-        children = list(seq.children())
-        for conv, bn in zip(children, children[1:]):
-            if isinstance(conv, nn.Conv2d) and isinstance(bn, nn.BatchNorm2d):
-                scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
-                bias = bn.bias - bn.running_mean * scale
-                if conv.bias is not None:
-                    bias = bias + conv.bias * scale
-                    conv.bias.zero_()
-                conv.weight.mul_(scale.reshape(-1, 1, 1, 1))
-                bn.weight.fill_(1.0)
-                bn.bias.copy_(bias)
-                bn.running_mean.zero_()
-                bn.running_var.fill_(1.0 - bn.eps)
+    for conv, bn in conv_bn_pairs(model):
+        scale = bn.weight / torch.sqrt(bn.running_var + bn.eps)
+        bias = bn.bias - bn.running_mean * scale
+        if conv.bias is not None:
+            bias = bias + conv.bias * scale
+            conv.bias.zero_()
+        conv.weight.mul_(scale.reshape(-1, 1, 1, 1))
+        bn.weight.fill_(1.0)
+        bn.bias.copy_(bias)
+        bn.running_mean.zero_()
+        bn.running_var.fill_(1.0 - bn.eps)
     return model
 
 

@@ -25,7 +25,7 @@ from torch import nn
 from ..errors import ModelFileError
 from .augment import FILL, affine_window, hsv_jitter, mirror, turn
 from .experiment import Experiment, write_training_set
-from .network import VARIANTS, PatternDetector, fold_batchnorm, freeze_batchnorm, grids, parameter_count
+from .network import VARIANTS, PatternDetector, conv_bn_pairs, fold_batchnorm, freeze_batchnorm, grids, parameter_count
 
 log = logging.getLogger("companion.training")
 
@@ -378,12 +378,8 @@ def weights_from_onnx(model: PatternDetector, path: Path) -> PatternDetector:
         h.remove()
     if len(ran) != len(nodes):
         raise ModelFileError(f"{path}: {len(nodes)} convolutions, the network has {len(ran)}: another architecture")
-    fold_batchnorm(model)
-    bn_after = {}
-    for seq in model.modules():
-        children = list(seq.children())
-        bn_after.update({id(c): b for c, b in zip(children, children[1:])
-                         if isinstance(c, nn.Conv2d) and isinstance(b, nn.BatchNorm2d)})
+    fold_batchnorm(model)  # BatchNorm the identity: the export's kernels and biases replace the folded ones
+    bn_after = {id(conv): bn for conv, bn in conv_bn_pairs(model)}
     with torch.no_grad():
         for i, (conv, node) in enumerate(zip(ran, nodes)):
             weight = tensors.get(node.input[1])
