@@ -646,7 +646,9 @@ def train(exp_name, epochs, threads, resume):
               help="drone task: the operating score threshold for P, R and F1 (mAP uses the whole curve)")
 @click.option("--input-size", type=click.IntRange(64, 1280), default=None,
               help="pattern task: the network input the 320 px test scenes are letterboxed into; default: each "
-                   "model's training input (from the JSON beside it; 320 without one)")
+                   "model's training input (from the JSON beside it; 320 without one). drone task: the input of "
+                   "both test sets; default: 1280 for the synthetic 1280x960 frames, the observer's operating "
+                   "input for the real ones")
 def evaluate_models(task, models, test_dir, threads, json_out, score, input_size):
     """COCO metrics of the detector(s) on the held-out synthetic test set, and latency."""
     import dataclasses
@@ -671,7 +673,7 @@ def _evaluate_task(task, models, test_dir, threads, score, input_size):
     from .training.synthetic import HARD_CONDITIONS, write_dataset
 
     if task == "drone":
-        return _evaluate_drone_models(models, test_dir, threads, score)
+        return _evaluate_drone_models(models, test_dir, threads, score, input_size)
     test = Path(test_dir) if test_dir else TEST_DIR
     if not (test / "annotations.json").is_file():
         if test_dir:
@@ -705,7 +707,7 @@ def _require_files(paths) -> None:
         sys.exit(2)
 
 
-def _evaluate_drone_models(models, test_dir, threads, score):
+def _evaluate_drone_models(models, test_dir, threads, score, input_size=None):
     """`companion eval --task drone`: seed 002 Table 3's layout, float variants and INT8 models."""
     from pathlib import Path
 
@@ -735,10 +737,36 @@ def _evaluate_drone_models(models, test_dir, threads, score):
         if not named:
             click.echo("error: no drone model built (companion train --exp drone-ghost)", err=True)
             sys.exit(2)
-    rows = [evaluate_drone(n, p, test, E.DRONE_INPUT, FRAME, CLASSES, threads, score=score) for n, p in named]
+    synthetic_input = input_size or E.DRONE_INPUT
+    rows = [evaluate_drone(n, p, test, synthetic_input, FRAME, CLASSES, threads, score=score) for n, p in named]
     click.echo(f"test set: {test} ({len(json.loads((test / 'annotations.json').read_text())['images'])} held-out "
                f"{FRAME[0]}x{FRAME[1]} frames, seed {E.DRONE_TEST_SEED}, harder sky: sky.HARD)")
-    click.echo(format_drone_table(rows, FRAME, E.DRONE_INPUT, threads, score))
+    click.echo(format_drone_table(rows, FRAME, synthetic_input, threads, score))
+    if test_dir:
+        return rows
+    real = _evaluate_drone_real(named, input_size, threads)
+    return [*rows, *real]
+
+
+def _evaluate_drone_real(named, input_size, threads):
+    """The real validation split and its drone-free copy: each model at the observer's operating
+    score, the first (the shipped one) also at the scores around it."""
+    from .config import DroneDetectorConfig
+    from .training import experiment as E
+    from .training.drone_real import ensure_split
+    from .training.evaluation import REAL_SCORE_SWEEP, evaluate_drone_real, format_drone_real_table
+
+    split = ensure_split(E.DRONE_REAL_DATA, E.DRONE_TEST_DIR.parent)
+    operating = DroneDetectorConfig()
+    size = input_size or operating.input_size
+    rows = []
+    for k, (n, p) in enumerate(named):
+        scores = REAL_SCORE_SWEEP if k == 0 else (operating.score_threshold,)
+        rows += evaluate_drone_real(n, p, split.val, split.empty, size, tuple({*scores, operating.score_threshold}), threads)
+    click.echo(f"\nreal frames: {split.val} ({split.val_groups} of {split.groups} groups of "
+               f"{E.DRONE_REAL_DATA.relative_to(E.REPO)}); the observer's operating point: input {operating.input_size}, "
+               f"score {operating.score_threshold}")
+    click.echo(format_drone_real_table(rows))
     return rows
 
 

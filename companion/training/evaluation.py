@@ -195,10 +195,11 @@ def _iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return inter / (a[:, None, 2] * a[:, None, 3] + b[None, :, 2] * b[None, :, 3] - inter + 1e-9)
 
 
-def precision_recall(test_dir: Path, results: list[dict], score: float = OPERATING_SCORE,
-                     iou: float = MATCH_IOU) -> tuple[float, float, float]:
-    """P, R and F1 of the detections scoring at least `score`: greedy matching by score at IoU
-    >= iou to the labelled boxes; a detection on a crowd (ignore) region counts neither way."""
+def match_detections(test_dir: Path, results: list[dict], score: float = OPERATING_SCORE,
+                     iou: float = MATCH_IOU) -> tuple[int, int, list[tuple[float, bool]]]:
+    """Greedy matching by score, at IoU >= iou, of the detections scoring at least `score` to the
+    labelled boxes; a detection on a crowd (ignore) region counts neither way. Returns the true and
+    false positives, and each labelled box's size (its longer side, px) with whether it was found."""
     coco = json.loads((Path(test_dir) / "annotations.json").read_text())
     gt: dict[int, list] = {im["id"]: [] for im in coco["images"]}
     for a in coco["annotations"]:
@@ -207,7 +208,8 @@ def precision_recall(test_dir: Path, results: list[dict], score: float = OPERATI
     for r in results:
         if r["score"] >= score:
             dets[r["image_id"]].append(r)
-    tp = fp = fn = 0
+    tp = fp = 0
+    labelled: list[tuple[float, bool]] = []
     for image_id, labels in gt.items():
         boxes = np.array([b for b, c in labels if not c], float).reshape(-1, 4)
         crowd = np.array([b for b, c in labels if c], float).reshape(-1, 4)
@@ -232,7 +234,15 @@ def precision_recall(test_dir: Path, results: list[dict], score: float = OPERATI
                 if inside.max() >= iou:
                     continue
             fp += 1
-        fn += int((~taken).sum())
+        labelled.extend((float(max(b[2], b[3])), bool(t)) for b, t in zip(boxes, taken))
+    return tp, fp, labelled
+
+
+def precision_recall(test_dir: Path, results: list[dict], score: float = OPERATING_SCORE,
+                     iou: float = MATCH_IOU) -> tuple[float, float, float]:
+    """P, R and F1 of the detections scoring at least `score` (match_detections)."""
+    tp, fp, labelled = match_detections(test_dir, results, score, iou)
+    fn = sum(1 for _, found in labelled if not found)
     p = tp / (tp + fp) if tp + fp else 0.0
     r = tp / (tp + fn) if tp + fn else 0.0
     return p, r, (2 * p * r / (p + r) if p + r else 0.0)
@@ -270,4 +280,115 @@ def format_drone_table(rows: list[DroneRow], frame_size: tuple[int, int], input_
                  f"in 8 bits); P, R, F1 at score >= {score}, IoU {MATCH_IOU}; mAP from pycocotools; latency: "
                  f"median per {frame_size[0]}x{frame_size[1]} frame letterboxed to {input_size}, onnxruntime CPU, "
                  f"{threads} threads, this machine")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- the drone detector on real frames
+
+REAL_SCORE_SWEEP = (0.2, 0.3, 0.4, 0.5, 0.6, 0.7)  # the operating scores shown for the shipped model
+# Sizes of a drone's box (its longer side, in the frame's pixels) that recall is counted over.
+SIZE_BINS_PX = ((0.0, 16.0), (16.0, 32.0), (32.0, 64.0), (64.0, float("inf")))
+
+
+@dataclass(frozen=True)
+class DroneRealRow:
+    """The detector at its operating point, as the observer runs it (OnnxDetector's NMS, then
+    distinct_drones), on real frames: AP over the whole curve, P and R at the operating score,
+    recall per box size, false alarms per drone-free frame, latency."""
+
+    name: str
+    input_size: int
+    score: float
+    ap50: float
+    map: float
+    precision: float
+    recall: float
+    recall_by_size: dict[str, float | None]
+    boxes_by_size: dict[str, int]
+    frames: int
+    empty_frames: int
+    false_alarms_per_frame: float
+    frames_with_false_alarm: int
+    latency_ms: float
+
+    @property
+    def fps(self) -> float:
+        return 1000.0 / self.latency_ms if self.latency_ms > 0 else float("inf")
+
+
+def size_label(lo: float, hi: float) -> str:
+    return f"<{hi:.0f}" if lo == 0 else (f">={lo:.0f}" if hi == float("inf") else f"{lo:.0f}-{hi:.0f}")
+
+
+def observer_detections(model: Path, test_dir: Path, input_size: int, threads: int, score: float,
+                        classes: tuple[str, ...] = ("drone",), progress: bool = True) -> list[dict]:
+    """The detections the observer acts on: OnnxDetector at the operating score and its own NMS,
+    then one box per drone (observer.node.distinct_drones)."""
+    from tqdm import tqdm
+
+    from ..observer.node import distinct_drones
+
+    det = OnnxDetector(model, list(classes), "yolox", threads, score, input_size=input_size)
+    coco = json.loads((Path(test_dir) / "annotations.json").read_text())
+    results = []
+    for im in tqdm(coco["images"], desc=f"{model.name} on {Path(test_dir).name}", unit="img", disable=not progress):
+        img = cv2.imread(str(Path(test_dir) / "images" / im["file_name"]), cv2.IMREAD_COLOR)
+        if img is None:
+            raise FileNotFoundError(f"{test_dir}/images/{im['file_name']}: test image missing or unreadable")
+        for d in distinct_drones(det.detect(img)):
+            x1, y1, x2, y2 = d.box
+            results.append({"image_id": im["id"], "bbox": [x1, y1, x2 - x1, y2 - y1], "score": d.score})
+    return results
+
+
+def evaluate_drone_real(name: str, model: Path, val_dir: Path, empty_dir: Path, input_size: int,
+                        scores: tuple[float, ...], threads: int = 2, progress: bool = True) -> list[DroneRealRow]:
+    """One row per operating score. The observer's detections are found once at the lowest score:
+    its NMS and distinct_drones only ever drop a box for a stronger one, so the boxes kept at a
+    higher score are those of the lower score's pass that reach it."""
+    model = Path(model)
+    stats, _ = coco_metrics(val_dir, coco_detections(model, val_dir, input_size, threads, progress, ("drone",),
+                                                     DRONE_EVAL_NMS_IOU), ("drone",))
+    low = min(scores)
+    found_val = observer_detections(model, val_dir, input_size, threads, low, progress=progress)
+    found_empty = observer_detections(model, empty_dir, input_size, threads, low, progress=progress)
+    frames = len(json.loads((Path(val_dir) / "annotations.json").read_text())["images"])
+    empty_frames = len(json.loads((Path(empty_dir) / "annotations.json").read_text())["images"])
+    frame = cv2.imread(str(next((Path(val_dir) / "images").glob("*.jpg"))))
+    latency = latency_ms(model, input_size, threads, runs=7, frames=10, frame_size=(frame.shape[1], frame.shape[0]),
+                         classes=("drone",))
+    rows = []
+    for score in sorted(scores):
+        tp, fp, labelled = match_detections(val_dir, found_val, score)
+        by_size, counts = {}, {}
+        for lo, hi in SIZE_BINS_PX:
+            inside = [f for size, f in labelled if lo <= size < hi]
+            counts[size_label(lo, hi)] = len(inside)
+            by_size[size_label(lo, hi)] = sum(inside) / len(inside) if inside else None
+        alarms = [r for r in found_empty if r["score"] >= score]
+        rows.append(DroneRealRow(name, input_size, score, float(stats[1]), float(stats[0]),
+                                 tp / (tp + fp) if tp + fp else 0.0,
+                                 sum(f for _, f in labelled) / len(labelled) if labelled else 0.0, by_size, counts,
+                                 frames, empty_frames, len(alarms) / max(empty_frames, 1),
+                                 len({r["image_id"] for r in alarms}), latency))
+    return rows
+
+
+def format_drone_real_table(rows: list[DroneRealRow]) -> str:
+    sizes = [size_label(lo, hi) for lo, hi in SIZE_BINS_PX]
+    head = (f"{'model':<22} {'input':>5} {'score':>5} {'AP50':>6} {'mAP':>6} {'P (%)':>6} {'R (%)':>6} "
+            + " ".join(f"{'R ' + s:>8}" for s in sizes) + f" {'FA/frame':>8} {'ms/frame':>8} {'FPS':>5}")
+    lines = [head, "-" * len(head)]
+    for r in rows:
+        rs = " ".join(f"{100 * r.recall_by_size[s]:8.1f}" if r.recall_by_size[s] is not None else f"{'-':>8}" for s in sizes)
+        lines.append(f"{r.name:<22} {r.input_size:>5} {r.score:5.2f} {100 * r.ap50:6.1f} {100 * r.map:6.1f} "
+                     f"{100 * r.precision:6.1f} {100 * r.recall:6.1f} {rs} {r.false_alarms_per_frame:8.3f} "
+                     f"{r.latency_ms:8.1f} {r.fps:5.1f}")
+    if rows:
+        r = rows[0]
+        lines.append(f"{r.frames} real validation frames (whole groups of the real set, never trained on); boxes per size "
+                     f"(longer side, px): " + ", ".join(f"{s} {r.boxes_by_size[s]}" for s in sizes)
+                     + f"; FA/frame: detections on the same {r.empty_frames} frames with the drones painted out. "
+                     "AP from pycocotools; P, R and FA as the observer runs the detector (its NMS, then one box per drone), "
+                     f"IoU {MATCH_IOU}; latency: median per frame, onnxruntime CPU, this machine")
     return "\n".join(lines)

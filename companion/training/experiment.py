@@ -6,7 +6,7 @@ are the whole recipe, so that a run can be repeated exactly.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
@@ -68,6 +68,14 @@ class Experiment:
     # as exported): the stage may then start from its parent's ONNX export as well as from its checkpoint.
     fold_bn: bool = False
     calibration_images: int = 100
+    # Real frames trained on beside the synthetic scenes (drone task): the export's folder, split by
+    # drone_real (the validation groups are never trained on), each frame real_repeat times per
+    # epoch, letterboxed at real_input_size (their own 640x480 pixel scale).
+    real_data: Path | None = None
+    real_repeat: int = 1
+    real_input_size: int = 640
+    window_shift: float = 0.2  # a training window's centre moves up to this share of the scene from its centre
+    focus_probability: float = 0.0  # a window cut around a labelled object this often (outside mosaics)
 
 
 def write_training_set(exp: Experiment, progress: bool = True) -> Path:
@@ -122,25 +130,33 @@ EXPERIMENTS = {
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),
 }
 # The ground observer's drone detector (seed 002 Table 3): the three variants with one recipe,
-# so that the comparison is controlled. Trained on 320 px windows of the 1280x960 frame (the
-# same pixel scale), run on whole frames letterboxed to 1280: GFLOPs are counted at 1280.
+# so that the comparison is controlled. Trained on 256 px windows at the pixel scale they are run
+# at: of the synthetic 1280x960 skies (320 px scenes) and of the real 640x480 frames
+# (datasets/drone-real-train, its training groups twice per epoch: a third of the windows). The
+# synthetic skies alone gave AP50 2 % on real frames: the domain gap was the whole gap.
 DRONE_TEST_IMAGES = 600
 DRONE_TEST_SEED = 12
 DRONE_TEST_DIR = REPO / "data" / "drone_test"
-DRONE_INPUT = 1280
+DRONE_INPUT = 1280  # the synthetic test frames' (1280x960) native scale
+DRONE_REAL_DATA = REPO / "datasets" / "drone-real-train"
 
 
-def _drone(variant: str) -> Experiment:
+def _drone(variant: str) -> tuple[Experiment, Experiment]:
+    """The variant's two stages: 8 epochs from random weights, then 3 at a lower rate from those,
+    with the real frames once per epoch (more of each window of sky per step)."""
     out = DRONE_MODEL_DIR / f"drone-{variant}.onnx"
-    return Experiment(f"drone-{variant}", attention=False, task="drone", classes=("drone",), variant=variant,
-                      widths=(8, 16, 24, 40, 64), neck_width=24, flops_size=DRONE_INPUT, label_min_px=4.0,
-                      ignore_min_px=2.0, mosaic_scale=1.0, scale_range=(0.75, 1.33), epochs=5, batch_size=32,
-                      no_mosaic_last_epochs=1, learning_rate=4e-3, train_images=6000, train_seed=11, seed=0,
-                      data_dir=REPO / "data" / "drone_train", output=out,
-                      quantized=out.with_name(f"drone-{variant}-int8.onnx"))
+    base = Experiment(f"drone-{variant}-base", attention=False, task="drone", classes=("drone",), variant=variant,
+                      widths=(8, 16, 24, 40, 64), neck_width=24, flops_size=640, label_min_px=4.0,
+                      ignore_min_px=2.0, mosaic_scale=1.0, scale_range=(0.75, 1.33), epochs=8, batch_size=32,
+                      no_mosaic_last_epochs=2, learning_rate=4e-3, train_images=6000, train_seed=11, seed=0,
+                      data_dir=REPO / "data" / "drone_train", real_data=DRONE_REAL_DATA, real_repeat=2,
+                      output=REPO / "data" / "drone_train" / f"drone-{variant}-base.onnx")
+    return base, replace(base, name=f"drone-{variant}", init_from=base.name, epochs=3, learning_rate=1e-3,
+                         warmup_epochs=0.05, no_mosaic_last_epochs=1, real_repeat=1, output=out,
+                         quantized=out.with_name(f"drone-{variant}-int8.onnx"))
 
 
-EXPERIMENTS.update({e.name: e for e in (_drone("silu"), _drone("relu"), _drone("ghost"))})
+EXPERIMENTS.update({e.name: e for v in ("silu", "relu", "ghost") for e in _drone(v)})
 DRONE_EXPERIMENTS = ("drone-silu", "drone-relu", "drone-ghost")
 
 # Stages that other experiments start from: trained on the way, not shipped or evaluated by default.

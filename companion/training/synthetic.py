@@ -393,20 +393,31 @@ def write_coco(out_dir: Path, images: int, seed: int, render, classes: tuple[str
     into out_dir/images/ and their labels into out_dir/annotations.json (COCO)."""
     from tqdm import tqdm
 
+    rng = np.random.default_rng(seed)
+
+    def records():
+        for i in tqdm(range(images), desc=f"rendering {Path(out_dir).name}", unit="img", disable=not progress):
+            img, labels = render(rng)
+            yield f"{i:06d}", img, [(lab.category, lab.box, lab.ignore) for lab in labels]
+
+    return write_coco_records(out_dir, records(), classes, info)
+
+
+def write_coco_records(out_dir: Path, records, classes: tuple[str, ...], info: dict) -> Path:
+    """Images and labels from records, (name, BGR image, [(category, (x, y, w, h), ignore)]), into
+    out_dir/images/NAME.jpg and out_dir/annotations.json (COCO; ignore labels are crowd regions)."""
     out_dir = Path(out_dir)
     (out_dir / "images").mkdir(parents=True, exist_ok=True)
-    rng = np.random.default_rng(seed)
     coco = {"info": info, "images": [], "annotations": [],
             "categories": [{"id": i + 1, "name": n} for i, n in enumerate(classes)]}
-    for i in tqdm(range(images), desc=f"rendering {out_dir.name}", unit="img", disable=not progress):
-        img, labels = render(rng)
-        name = f"{i:06d}.jpg"
+    for i, (stem, img, labels) in enumerate(records):
+        name = f"{stem}.jpg"
         cv2.imwrite(str(out_dir / "images" / name), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
         coco["images"].append({"id": i + 1, "file_name": name, "width": int(img.shape[1]), "height": int(img.shape[0])})
-        for lab in labels:
-            x, y, w, h = (round(float(v), 2) for v in lab.box)
-            coco["annotations"].append({"id": len(coco["annotations"]) + 1, "image_id": i + 1, "category_id": lab.category + 1,
-                                        "bbox": [x, y, w, h], "area": round(w * h, 2), "iscrowd": int(lab.ignore)})
+        for category, box, ignore in labels:
+            x, y, w, h = (round(float(v), 2) for v in box)
+            coco["annotations"].append({"id": len(coco["annotations"]) + 1, "image_id": i + 1, "category_id": category + 1,
+                                        "bbox": [x, y, w, h], "area": round(w * h, 2), "iscrowd": int(ignore)})
     path = out_dir / "annotations.json"
     path.write_text(json.dumps(coco))
     return path

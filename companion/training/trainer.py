@@ -41,11 +41,13 @@ DYNAMIC_K_CANDIDATES = 10
 class PatternDataset(torch.utils.data.Dataset):
     """Rendered scenes with their COCO labels; augmentation seeded per (epoch, index)."""
 
-    def __init__(self, data_dir: Path, exp: Experiment, progress: bool = False):
+    def __init__(self, data_dir: Path, exp: Experiment, progress: bool = False, seed_offset: int = 0):
         self.dir = Path(data_dir)
+        self.seed_offset = seed_offset  # another part of a mixture draws other augmentations
         coco = json.loads((self.dir / "annotations.json").read_text())
         self.files = {im["id"]: im["file_name"] for im in coco["images"]}
         self.heights = {im["id"]: int(im["height"]) for im in coco["images"]}
+        self.widths = {im["id"]: int(im["width"]) for im in coco["images"]}
         self.ids = sorted(self.files)
         self.labels: dict[int, list] = {i: [] for i in self.ids}
         for a in coco["annotations"]:
@@ -61,26 +63,44 @@ class PatternDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.ids)
 
+    def _placement(self, k: int) -> tuple[float, int, int]:
+        """Scene k's scale and offset into the input_size square: square scenes are resized, others
+        letterboxed (centred, as the detector's letterbox)."""
+        i = self.ids[k]
+        w, h = self.widths[i], self.heights[i]
+        scale = self.size / max(w, h)
+        return scale, (self.size - int(round(w * scale))) // 2, (self.size - int(round(h * scale))) // 2
+
     def read_scene(self, k: int) -> np.ndarray:
-        """Scene k decoded and resized to input_size."""
+        """Scene k decoded and resized (or letterboxed) to input_size."""
         path = self.dir / "images" / self.files[self.ids[k]]
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if img is None:
             raise ValueError(f"{path}: not a readable image")
-        if img.shape[0] == self.size:
+        if img.shape[0] == img.shape[1] == self.size:
             return img
+        scale, px, py = self._placement(k)
         # enlarged as the detector's letterbox enlarges a window (linear), reduced by area
-        return cv2.resize(img, (self.size, self.size), interpolation=cv2.INTER_LINEAR if self.size > img.shape[0] else cv2.INTER_AREA)
+        nw, nh = int(round(img.shape[1] * scale)), int(round(img.shape[0] * scale))
+        img = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR if scale > 1 else cv2.INTER_AREA)
+        if (nw, nh) == (self.size, self.size):
+            return img
+        canvas = np.full((self.size, self.size, 3), FILL, np.uint8)
+        canvas[py:py + nh, px:px + nw] = img
+        return canvas
 
     def _load(self, k: int):
         i = self.ids[k]
         img = np.array(self.scenes[k]) if self.scenes is not None else self.read_scene(k)
         lab = np.array(self.labels[i], np.float32).reshape(-1, 6)
-        lab[:, 1:5] *= self.size / self.heights[i]  # the labels are in the rendered scene's pixels
+        scale, px, py = self._placement(k)
+        lab[:, 1:5] *= scale  # the labels are in the scene's own pixels
+        lab[:, [1, 3]] += px
+        lab[:, [2, 4]] += py
         return img, lab
 
     def __getitem__(self, k: int):
-        rng = np.random.default_rng([self.exp.seed, self.epoch, k])
+        rng = np.random.default_rng([self.exp.seed, self.epoch, k + self.seed_offset])
         s = self.size
         if self.mosaic and rng.random() < self.exp.mosaic_probability:
             canvas = np.full((2 * s, 2 * s, 3), FILL, np.uint8)
@@ -111,7 +131,14 @@ class PatternDataset(torch.utils.data.Dataset):
             centre = np.array([s / 2, s / 2])
         # Out: a train_size window (smaller than the scenes: cheaper steps, same pixel scale).
         o = self.out_size
-        shift = rng.uniform(-0.2, 0.2, 2) * s
+        shift = rng.uniform(-1, 1, 2) * self.exp.window_shift * s
+        wanted = lab[lab[:, 5] == 0]
+        if len(wanted) and self.exp.focus_probability and rng.random() < self.exp.focus_probability:
+            # a window around one labelled object, which lands anywhere in its middle 70 %: in a frame
+            # larger than the window, most windows would otherwise hold no object at all
+            x1, y1, x2, y2 = wanted[int(rng.integers(len(wanted))), 1:5]
+            centre = np.array([(x1 + x2) / 2, (y1 + y2) / 2])
+            shift = rng.uniform(-FOCUS_SPREAD, FOCUS_SPREAD, 2) * o
         m = np.array([[scale, 0, o / 2 + shift[0] - scale * centre[0]], [0, scale, o / 2 + shift[1] - scale * centre[1]]])
         img, lab = affine_window(img, lab, m, o, self.exp.ignore_min_px, self.exp.label_min_px, self.exp.label_min_visible)
         img = hsv_jitter(img, rng, self.exp.hsv_gains)
@@ -139,6 +166,43 @@ def scene_cache(data: PatternDataset, progress: bool) -> np.ndarray:
     tmp.replace(path)
     meta.write_text(json.dumps(key))
     return np.load(path, mmap_mode="r")
+
+
+REAL_WINDOW_SHIFT = 0.35  # of the 640 px frame: a 256 px window's centre anywhere within 16 px of the frame's edge
+REAL_FOCUS_PROBABILITY = 0.75  # the rest of the real windows fall anywhere: tree lines, fields, empty sky
+FOCUS_SPREAD = 0.35  # of the window: where the object it is cut around lands
+
+
+class MixedDataset(torch.utils.data.ConcatDataset):
+    """The synthetic scenes and the real frames (each part `repeat` times, with other augmentations
+    each time), one epoch over all; epoch and mosaic reach every part."""
+
+    def __init__(self, parts: list[PatternDataset]):
+        super().__init__(parts)
+        self.parts = parts
+
+    def __setattr__(self, name, value):
+        if name in ("epoch", "mosaic"):
+            for part in self.parts:
+                setattr(part, name, value)
+        super().__setattr__(name, value)
+
+
+def training_data(exp: Experiment, progress: bool) -> PatternDataset | MixedDataset:
+    """The experiment's scenes, and its real frames where it has them (exp.real_data)."""
+    synthetic = PatternDataset(exp.data_dir, exp, progress)
+    if exp.real_data is None:
+        return synthetic
+    from .drone_real import ensure_split
+
+    split = ensure_split(exp.real_data, exp.data_dir.parent, progress)
+    # windows from anywhere in the larger frame, not only around its centre
+    # (no mosaic there: four 640 px frames under a 256 px window would leave it mostly empty)
+    real = replace(exp, input_size=exp.real_input_size, cache_scenes=False, window_shift=REAL_WINDOW_SHIFT,
+                   mosaic_probability=0.0, focus_probability=REAL_FOCUS_PROBABILITY)
+    offset = len(synthetic)
+    parts = [PatternDataset(split.train, real, progress, seed_offset=offset * (1 + r)) for r in range(exp.real_repeat)]
+    return MixedDataset([synthetic, *parts])
 
 
 def collate(batch):
@@ -473,7 +537,7 @@ def train(exp: Experiment, progress: bool = True, resume: bool = False) -> dict:
     torch.manual_seed(exp.seed)
     if not (exp.data_dir / "annotations.json").is_file():
         write_training_set(exp, progress)
-    data = PatternDataset(exp.data_dir, exp, progress)
+    data = training_data(exp, progress)
     order = torch.Generator().manual_seed(exp.seed)  # the data order; part of the resumable state
     # Batches are made in this process: on two cores a loader process stalls both of torch's threads
     # (a step took 0.76 s with one, 0.56 s without). The augmentation is seeded per image, so the
@@ -573,6 +637,10 @@ DATA_SOURCES = {
 }
 
 
+REAL_DATA_SOURCE = ("real drones filmed from the ground: F. Svanstrom's Drone-detection-dataset (Halmstad University,"
+                    " 2020) as exported by Roboflow (vfedorova/dataset-DroneDetection), CC BY 4.0")
+
+
 def _relative(path: Path) -> str:
     from .experiment import REPO
 
@@ -612,6 +680,9 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f"{' --task drone' if exp.task != 'pattern' else ''} --split train --seed {exp.train_seed} --images"
         f" {exp.train_images} --out {_relative(exp.data_dir)}` (the training command renders them when missing;"
         f" {DATA_SOURCES[exp.task]}; labels from the rendering). Nothing downloaded.",
+        *([f"- Real frames: the training groups of `{_relative(exp.real_data)}` ({REAL_DATA_SOURCE}), split by"
+           f" `companion/training/drone_real.py` (its validation groups never trained on), {exp.real_repeat}x per epoch"
+           f" at their own 640x480 scale."] if exp.real_data else []),
         f"- Recipe: {exp.epochs} epochs, batch {exp.batch_size}, AdamW lr {exp.learning_rate} (cosine, warm-up"
         f" {exp.warmup_epochs} epoch), EMA {exp.ema_decay}, mosaic p {exp.mosaic_probability} (off for the last"
         f" {exp.no_mosaic_last_epochs} epochs{', with the L1 box loss' if exp.l1_loss else ''}), HSV jitter {exp.hsv_gains}, scale {exp.scale_range}, {exp.train_size} px"
@@ -628,7 +699,9 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f"{' (' + ', '.join(f'{k} {v} min' for k, v in summary['stages'].items()) + '; each stage timed on the machine that trained it)' if 'stages' in summary else ''};"
         f" last epoch's mean loss {last.get('loss')}.",
         f"- Full record: `{exp.output.with_suffix('.json').name}` (per-epoch losses and times).",
-        "- Licence: the project's (MIT); the weights derive from no third-party model.",
+        ("- Licence: the project's (MIT); the weights derive from no third-party model; trained on the real frames"
+         " above, CC BY 4.0: attribute them as the dataset's README asks." if exp.real_data else
+         "- Licence: the project's (MIT); the weights derive from no third-party model."),
         "",
     ]
     path = exp.output.with_suffix(".md")
