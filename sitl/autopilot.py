@@ -124,6 +124,11 @@ class FakeAutopilot:
         self.on_ground_since: float | None = time.monotonic() if truth.on_ground else None
         self.landed = truth.on_ground
         self.fired_pilot_actions: set[int] = set()
+        # PX4's vehicle_status.failsafe: set by its own failsafe, cleared by any other mode change or
+        # a disarm. It shows in every HEARTBEAT (MAV_STATE_CRITICAL), so a link that was down when
+        # the failsafe's STATUSTEXT went out still learns of it; a pilot's mode carries no such flag.
+        self.failsafe = False
+        self.link_dropped_now = False
         self.last_traj = 0.0
         self.record = {
             "scenario": scenario.name, "pad_ned": self.pad_ned0[:2].tolist(), "pad_velocity": self.pad_velocity[:2].tolist(), "pad_heading_rad": pad_heading_rad,
@@ -189,6 +194,7 @@ class FakeAutopilot:
         if mode == self.mode:
             return
         self.mode = mode
+        self.failsafe = cause == "failsafe"
         self._log_mode(mode, cause)
         if mode in ("HOLD", "LAND", "PRECLAND") or mode in PILOT_MODES:
             self.hold_target = self._pos_est().copy()
@@ -338,6 +344,7 @@ class FakeAutopilot:
 
     def _disarm(self, why: str) -> None:
         self.armed = False
+        self.failsafe = False
         self.record["disarmed_t"] = self._now()
         self._event(f"disarmed ({why})")
 
@@ -353,6 +360,7 @@ class FakeAutopilot:
                 action = "LAND" if self.sc.autopilot.offboard_loss_action == "land" else "HOLD"
                 self._event(f"offboard setpoints lost for > {self.sc.autopilot.offboard_loss_timeout_s} s: failsafe {action}")
                 self.set_mode(action, "failsafe")
+                self._status_text(mavlink.MAV_SEVERITY_CRITICAL, f"Failsafe activated: no offboard signal, {action.title()}")
                 return self._mode_setpoint(now)
             vel = sp.vel
             if sp.frame in (mavlink.MAV_FRAME_BODY_NED, mavlink.MAV_FRAME_BODY_OFFSET_NED, mavlink.MAV_FRAME_BODY_FRD):
@@ -456,14 +464,15 @@ class FakeAutopilot:
                 return True
         return False
 
-    def _pilot_actions(self) -> None:
+    def _pilot_actions(self, dropped: bool) -> None:
         height = -self.vehicle.s.pos[2]
         for i, act in enumerate(self.sc.pilot):
             if i in self.fired_pilot_actions:
                 continue
             low = act.below_height_m is None or height < act.below_height_m
             late = act.after_s is None or self._now() - self.boot >= act.after_s
-            if self.mode == act.while_mode and low and late:
+            outage = not act.during_link_drop or dropped
+            if self.mode == act.while_mode and low and late and outage:
                 self.fired_pilot_actions.add(i)
                 self._event(f"pilot switches to {act.set_mode}")
                 self.set_mode(act.set_mode, "pilot")
@@ -473,6 +482,13 @@ class FakeAutopilot:
     def _custom_mode(self) -> int:
         main, sub = PX4_MODES[self.mode]
         return (main << 16) | (sub << 24)
+
+    def _status_text(self, severity: int, text: str) -> None:
+        """A STATUSTEXT to whoever listens; lost, like everything else, while the link is down."""
+        self._event(f"statustext: {text}")
+        if self.link_dropped_now or not self.conn.clients:
+            return
+        self.conn.mav.statustext_send(severity, text.encode()[:50])
 
     def _send_autopilot_version(self) -> None:
         caps = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
@@ -488,6 +504,8 @@ class FakeAutopilot:
         if name == "HEARTBEAT":
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
             state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+            if self.failsafe and self.armed:
+                state = mavlink.MAV_STATE_CRITICAL  # as PX4's HEARTBEAT stream reports vehicle_status.failsafe
             m.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self._custom_mode(), state)
         elif name == "GLOBAL_POSITION_INT":
             lat, lon, alt = ned_to_geodetic(pos, self.home_ref)
@@ -584,7 +602,8 @@ class FakeAutopilot:
                 self.step(PHYSICS_DT_S, sim_t)
             if steps == 40:
                 sim_t = now  # we fell behind (machine stalled): do not try to catch up forever
-            self._pilot_actions()
+            self._pilot_actions(dropped)
+            self.link_dropped_now = dropped
             self.obstacles.step(now, -self.vehicle.s.pos[2], now - self.boot)
             self.intruders.step(now, -self.vehicle.s.pos[2], now - self.boot)
             if not dropped:

@@ -93,12 +93,19 @@ class Rangefinder(Strict):
     noise_m: NonNegFloat = 0.02
 
 
+# The fake autopilot's PX4 modes (sitl/autopilot.py PX4_MODES).
+AutopilotMode = Literal["MANUAL", "ALTCTL", "POSCTL", "READY", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND",
+                        "PRECLAND", "ACRO", "OFFBOARD", "STABILIZED"]
+
+
 class PilotAction(Strict):
     # The pilot switches mode once, when the vehicle is in while_mode and (if given) its true
-    # height has dropped below below_height_m and (if given) after_s have passed since the start.
+    # height has dropped below below_height_m and (if given) after_s have passed since the start
+    # and (if during_link_drop) while a scripted link outage is on (the pilot's RC still reaches it).
     below_height_m: PositiveFloat | None = None
     after_s: NonNegFloat | None = None
-    while_mode: str = "OFFBOARD"
+    during_link_drop: bool = False
+    while_mode: AutopilotMode = "OFFBOARD"
     set_mode: Literal["POSCTL", "ALTCTL", "HOLD", "LAND", "RTL"] = "POSCTL"
 
 
