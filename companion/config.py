@@ -416,7 +416,9 @@ class LinkConfig(Strict):
     autopilot's own offboard-loss failsafe has acted meanwhile)."""
     after_outage: Literal["resume", "fallback"] = "resume"
     """When the link comes back and the autopilot has switched to its offboard-loss failsafe (HOLD):
-    resume the landing, or hand the vehicle to the mission's fallback. A pilot's mode always wins."""
+    resume the landing, or hand the vehicle to the mission's fallback. Only a failsafe the autopilot
+    reports (HEARTBEAT system_status CRITICAL, or its failsafe STATUSTEXT) is resumed after; a mode
+    without that is the pilot's, and always wins."""
 
 
 class TriggerConfig(Strict):

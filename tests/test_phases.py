@@ -33,6 +33,8 @@ class FakeLink:
         self.sent, self.handovers, self.texts = [], [], []
         self.offboard = False
         self.outage_until = None
+        self.on_outage_end = None  # what happened meanwhile, as the test scripts it
+        self.offboard_starts = 0
         self._t = time.monotonic()
         self._publish()
 
@@ -44,6 +46,8 @@ class FakeLink:
         self.telemetry.absolute_altitude_m, self.telemetry.relative_altitude_m = alt, -self.pos[2]
         self.telemetry.velocity_ned = (0.0, 0.0, 0.0)
         self.telemetry.local_t = now
+        t = self.telemetry
+        t.mode_t = t.armed_t = t.landed_t = now  # heartbeat and landed state heard with the position
         self.history.add_position(now, self.pos)
         self.history.add_attitude(now, 0.0, 0.0, 0.0)
 
@@ -54,6 +58,7 @@ class FakeLink:
         if self.refuse_offboard:
             raise LinkError("autopilot refused OFFBOARD: DENIED")
         self.offboard = True
+        self.offboard_starts += 1
         self.telemetry.flight_mode = "OFFBOARD"
 
     async def send(self, sp):
@@ -66,9 +71,12 @@ class FakeLink:
             self.offboard = False
             self.telemetry.flight_mode = "HOLD"
             self.control_loss = ControlLoss(now, "HOLD", "autopilot failsafe during a link outage", failsafe=True)
+            if self.on_outage_end is not None:
+                self.on_outage_end(self)
             self._publish()
             return False
         if self.control_loss is not None or not self.offboard:
+            self._publish()  # telemetry keeps coming while the companion is not in control
             return False
         dt, self._t = now - self._t, now
         self.pos += np.array([sp.north_m_s, sp.east_m_s, sp.down_m_s]) * min(dt, 0.1)
@@ -392,3 +400,57 @@ def test_a_pilot_mode_seen_after_an_outage_is_never_resumed_over(demo_mission):
     machine.on_transition = on_transition
     result = run(machine)
     assert result.outcome is Phase.PILOT_OVERRIDE and link.handovers == []
+
+
+def outage_in(machine, link, phase, seconds):
+    def on_transition(p, reason):
+        if p is phase and link.outage_until is None and Phase.LINK_LOST not in phases(machine):
+            link.outage_until = time.monotonic() + seconds
+
+    machine.on_transition = on_transition
+
+
+@pytest.mark.parametrize("disarmed", [False, True])
+def test_a_touchdown_during_an_outage_is_final(demo_mission, disarmed):
+    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
+    pipe = ScriptedPipeline()
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"},
+                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    machine = LandingStateMachine(m, link, pipe)
+
+    def landed_meanwhile(link):
+        # The last setpoint carried it down; the autopilot landed it (and auto-disarmed, or not).
+        link.pos[2] = 0.0
+        link.telemetry.landed_state = "ON_GROUND"
+        link.telemetry.armed = not disarmed
+        pipe.visible = False  # on the ground the camera no longer sees the pad
+
+    link.on_outage_end = landed_meanwhile
+    outage_in(machine, link, Phase.TOUCHDOWN, 1.6)
+    result = run(machine)
+    seq = phases(result)
+    assert seq[-3:] == [Phase.TOUCHDOWN, Phase.LINK_LOST, Phase.LANDED]
+    assert Phase.RETRY_CLIMB not in seq and link.offboard_starts == 1  # no OFFBOARD again, no climb
+    assert link.handovers == [] and not link.telemetry.armed
+    assert "from the pad centre by the companion's estimate" in result.transitions[-1].reason
+
+
+@pytest.mark.parametrize("failsafe", [False, True])
+def test_only_a_confirmed_failsafe_is_resumed_after_an_outage(demo_mission, failsafe):
+    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"},
+                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    machine = LandingStateMachine(m, link, ScriptedPipeline())
+
+    def hold_meanwhile(link):
+        # HOLD in both cases; only the autopilot's failsafe report tells the two apart.
+        link.control_loss = ControlLoss(time.monotonic(), "HOLD", "mode changed by pilot or autopilot", failsafe=failsafe)
+
+    link.on_outage_end = hold_meanwhile
+    outage_in(machine, link, Phase.CENTER_DESCEND, 1.6)
+    result = run(machine)
+    if failsafe:
+        assert result.outcome is Phase.LANDED and link.offboard_starts == 2
+    else:
+        assert result.outcome is Phase.PILOT_OVERRIDE and link.offboard_starts == 1
+        assert link.handovers == [] and link.telemetry.flight_mode == "HOLD"

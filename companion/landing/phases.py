@@ -10,7 +10,8 @@ switch_to_state_* per state).
     any phase: timeout / retries spent / internal error -> FALLBACK (land, hold or RTL)
     any phase: pilot or autopilot changes mode          -> PILOT_OVERRIDE (stop commanding)
     any phase: telemetry silent for 1 s                 -> LINK_LOST (hover; then go on, resume
-               after the autopilot's failsafe, or fall back, as the mission says)
+               after the autopilot's confirmed failsafe, or fall back, as the mission says)
+    any phase: the vehicle is on the ground              -> LANDED (final: never a climb or OFFBOARD again)
 
 Each tick the machine reads the target estimate and telemetry and sends one velocity setpoint;
 it never reads the camera or MAVSDK directly.
@@ -44,6 +45,10 @@ SEARCH_REACHED_M = 1.0
 RETRY_REACHED_M = 0.5
 TOUCHDOWN_NO_PAUSE_BELOW_M = 0.08
 TRIGGER_POLL_S = 0.1
+# Contact seen in the vehicle's own state (after an outage in the touchdown, where the autopilot
+# does not report a landed state): this close to the pad and not moving vertically.
+CONTACT_HEIGHT_M = 0.1
+CONTACT_VERTICAL_SPEED_M_S = 0.1
 
 
 class Phase(enum.Enum):
@@ -315,9 +320,52 @@ class LandingStateMachine:
         self._enter(Phase.TOUCHDOWN, reason)
         return True
 
+    def where_it_came_down(self) -> str:
+        """The touchdown point against the pad, as the companion knows it: its own estimate of the
+        pad (vision, or the surveyed position without one), never the truth."""
+        est = self.pipeline.estimate
+        pos = self.position()
+        if est is not None:
+            off = float(np.linalg.norm(est.position_ned[:2] - pos[:2]))
+            return f"{off * 100:.0f} cm from the pad centre by the companion's estimate"
+        if self.pad_expected_ned is not None:
+            off = float(np.linalg.norm(self.pad_expected_ned[:2] - pos[:2]))
+            return f"{off:.1f} m from the surveyed pad position (pad never seen)"
+        return "position against the pad unknown"
+
+    def touchdown_evidence(self) -> str | None:
+        """Why the vehicle counts as on the ground (None: it does not). After an outage, only state
+        heard since the link came back counts (what was heard before it is out of date)."""
+        t = self.link.telemetry
+        stale = self._telemetry_stale() or not self._status_heard_since(self.ctx.entered_t)
+        if self.phase is Phase.LINK_LOST and stale:
+            return None
+        if t.landed_state == "ON_GROUND":
+            return "the autopilot reports the vehicle on the ground"
+        if not t.armed:
+            return "the vehicle is disarmed"
+        if self.phase is Phase.LINK_LOST and self.link_lost_from is Phase.TOUCHDOWN:
+            vz = float(t.velocity_ned[2])
+            if self.height_above_pad() < CONTACT_HEIGHT_M and abs(vz) < CONTACT_VERTICAL_SPEED_M_S:
+                return "contact seen in the vehicle's own state (at the pad's height, not descending)"
+        return None
+
+    def _status_heard_since(self, t0: float) -> bool:
+        t = self.link.telemetry
+        heard = getattr(self.link, "heard_status_since", None)
+        heartbeat = heard(t0) if heard is not None else t.mode_t > t0
+        # The landed state counts only where the autopilot sends it at all.
+        landed = t.landed_t > t0 or t.landed_t == -math.inf
+        return heartbeat and t.armed_t > t0 and landed
+
     async def switch_to_landed(self, reason: str) -> bool:
-        self._enter(Phase.LANDED, reason)
+        self._enter(Phase.LANDED, f"{reason}; {self.where_it_came_down()}")
         await self.link.send(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(self.link.telemetry.yaw)))
+        loss = self.link.control_loss
+        if loss is not None and not loss.failsafe:
+            # The pilot has the vehicle: no disarm from here (the autopilot's auto-disarm applies).
+            await self.link.release()
+            return True
         if self.link.telemetry.armed:
             try:
                 await self.link.disarm()
@@ -520,10 +568,6 @@ class LandingStateMachine:
         await self.send(vel, self.pad_heading_deg())
 
     async def run_state_touchdown(self) -> None:
-        t = self.link.telemetry
-        if t.landed_state == "ON_GROUND" or not t.armed:
-            await self.switch_to_landed("touchdown detected by the autopilot")
-            return
         if self._timed_out(self.m.touchdown.timeout_s):
             await self.switch_to_fallback(f"no touchdown detected in {self.m.touchdown.timeout_s:.0f} s")
             return
@@ -558,15 +602,17 @@ class LandingStateMachine:
         """Keep streaming a hover (it lands if the link is back before the autopilot's failsafe);
         when telemetry returns, go on, resume or fall back as the mission says."""
         link = self.link
-        if not self._telemetry_stale():
+        # Decide on what the autopilot says now, not on what it said before the outage.
+        if not self._telemetry_stale() and self._status_heard_since(self.ctx.entered_t):
             loss = link.control_loss
             if loss is None and link.telemetry.flight_mode == "OFFBOARD":
                 await self._resume_after_outage("link back, still in OFFBOARD")
                 return
-            if loss is not None and not loss.failsafe:
+            if loss is not None and not loss.failsafe and self._status_heard_since(loss.t):
+                # No failsafe reported with this mode: the pilot's (or the autopilot's) choice stands.
                 await self.switch_to_pilot_override()
                 return
-            if loss is not None and self.m.link.after_outage == "resume" and loss.mode == "HOLD":
+            if loss is not None and loss.failsafe and self.m.link.after_outage == "resume" and loss.mode == "HOLD":
                 link.resume_after_failsafe()
                 try:
                     await link.start_offboard(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(link.telemetry.yaw)))
@@ -575,7 +621,7 @@ class LandingStateMachine:
                     return
                 await self._resume_after_outage(f"link back after the autopilot's {loss.mode} failsafe")
                 return
-            if loss is not None:
+            if loss is not None and loss.failsafe:
                 await self.switch_to_fallback(f"link back after the autopilot's {loss.mode} failsafe")
                 return
         if self._timed_out(self.m.link.lost_timeout_s):
@@ -652,6 +698,11 @@ class LandingStateMachine:
                 loss = self.link.control_loss
                 if loss is not None and not (loss.failsafe or self.phase is Phase.LINK_LOST):
                     await self.switch_to_pilot_override()
+                    break
+                # Landing is final: once on the ground, no phase runs again (no retry, no climb).
+                on_ground = self.touchdown_evidence()
+                if on_ground is not None:
+                    await self.switch_to_landed(on_ground)
                     break
                 if self.stop_requested is not None and self.stop_requested.is_set():
                     await self.switch_to_fallback("companion asked to stop")

@@ -34,11 +34,14 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAVLINK_MSG_ID_HEARTBEAT = 0
 OFFBOARD_CONFIRM_TIMEOUT_S = 2.0
 STATUSTEXT_MAX_CHARS = 50
-# PX4's offboard-loss failsafe actions (COM_OBL_RC_ACT); seen within OUTAGE_MODE_WINDOW_S of the
-# end of a silence longer than OUTAGE_S, a switch to one of them is the failsafe, not a pilot.
+# PX4's offboard-loss failsafe actions (COM_OBL_RC_ACT). A switch to one of them is the failsafe only
+# with the autopilot's own word for it: HEARTBEAT system_status CRITICAL / EMERGENCY (PX4 sets it
+# while vehicle_status.failsafe is on, until another mode is chosen) or its "Failsafe ..." STATUSTEXT
+# within FAILSAFE_TEXT_WINDOW_S. The mode alone cannot tell a pilot's HOLD from the failsafe's.
 FAILSAFE_MODES = {"HOLD", "LAND"}
+FAILSAFE_STATES = {5, 6}  # MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY
+FAILSAFE_TEXT_WINDOW_S = 3.0
 OUTAGE_S = 0.5
-OUTAGE_MODE_WINDOW_S = 2.0
 SEVERITY = {
     "info": StatusTextType.INFO, "notice": StatusTextType.NOTICE, "warning": StatusTextType.WARNING,
     "error": StatusTextType.ERROR, "critical": StatusTextType.CRITICAL,
@@ -80,6 +83,11 @@ class Telemetry:
     rangefinder_t: float = -math.inf
     connected: bool = False
     mode_t: float = -math.inf
+    armed_t: float = -math.inf
+    landed_t: float = -math.inf
+    system_status: int = 0
+    """HEARTBEAT system_status (MAV_STATE) of the autopilot, and when it was last heard."""
+    heartbeat_t: float = -math.inf
 
 
 @dataclass
@@ -87,8 +95,8 @@ class ControlLoss:
     t: float
     mode: str
     why: str = field(default="")
-    # The autopilot's offboard-loss failsafe (HOLD or LAND) seen as the link came back: the
-    # mission may resume after it; a pilot's mode is never resumed over.
+    # The autopilot's offboard-loss failsafe (HOLD or LAND), confirmed by its status or STATUSTEXT:
+    # the mission may resume after it; a pilot's mode is never resumed over.
     failsafe: bool = False
 
 
@@ -110,6 +118,7 @@ class MavsdkLink:
         self.setpoints_sent = 0
         self.last_heard_t = time.monotonic()
         self.outage_ended_t = -math.inf
+        self.failsafe_text_t = -math.inf
 
     # ------------------------------------------------------------------ connection
 
@@ -136,6 +145,8 @@ class MavsdkLink:
         self._watch(self._telemetry.subscribe_attitude_euler(), self._on_attitude)
         self._watch(self._telemetry.subscribe_distance_sensor(), self._on_distance)
         self._watch(self._system.is_connected_state(), self._on_connected)
+        self._watch(self._direct.subscribe_message("HEARTBEAT"), self._on_heartbeat)
+        self._watch(self._telemetry.subscribe_status_text(), self._on_status_text)
         await self._request_heartbeat_rate(self.cfg.heartbeat_rate_hz)
 
     async def _request_heartbeat_rate(self, hz: float) -> None:
@@ -214,10 +225,42 @@ class MavsdkLink:
         # Somebody else changed the mode: stop commanding now, before anything else runs.
         self._release()
         now = time.monotonic()
-        failsafe = name in FAILSAFE_MODES and now - self.outage_ended_t < OUTAGE_MODE_WINDOW_S
-        why = "autopilot failsafe during a link outage" if failsafe else "mode changed by pilot or autopilot"
-        self.control_loss = ControlLoss(now, name, why, failsafe)
-        log.warning("mode changed to %s (%s): companion stops commanding", name, why)
+        self.control_loss = ControlLoss(now, name, "mode changed by pilot or autopilot")
+        log.warning("mode changed to %s: companion stops commanding", name)
+        self._confirm_failsafe(now)
+
+    def _confirm_failsafe(self, now: float) -> None:
+        """Mark the control loss as the autopilot's failsafe where the autopilot says so (the mode
+        and the status come in separate streams: whichever is heard second decides)."""
+        loss, t = self.control_loss, self.telemetry
+        if loss is None or loss.failsafe or loss.mode not in FAILSAFE_MODES or t.flight_mode != loss.mode:
+            return
+        if t.system_status in FAILSAFE_STATES and t.heartbeat_t >= loss.t - 0.5:
+            loss.failsafe, loss.why = True, "autopilot failsafe (its heartbeat reports a failsafe state)"
+        elif now - self.failsafe_text_t < FAILSAFE_TEXT_WINDOW_S:
+            loss.failsafe, loss.why = True, "autopilot failsafe (its STATUSTEXT says so)"
+        if loss.failsafe:
+            log.warning("%s: %s", loss.mode, loss.why)
+
+    def heard_status_since(self, t0: float) -> bool:
+        """Whether a HEARTBEAT (mode, armed, system status) has been heard after t0."""
+        return self.telemetry.heartbeat_t > t0
+
+    def _on_heartbeat(self, msg) -> None:
+        if msg.component_id != 1:
+            return  # the autopilot's own heartbeat only (not a gimbal's, a camera's, ours)
+        fields = json.loads(msg.fields_json)
+        now = time.monotonic()
+        t = self.telemetry
+        t.system_status, t.heartbeat_t = int(fields.get("system_status", 0)), now
+        self._confirm_failsafe(now)
+
+    def _on_status_text(self, st) -> None:
+        text = getattr(st, "text", "")
+        if "failsafe" in text.lower():
+            self.failsafe_text_t = time.monotonic()
+            log.warning("autopilot: %s", text)
+            self._confirm_failsafe(self.failsafe_text_t)
 
     def _heard(self) -> None:
         """Every message from the autopilot: notes the end of an outage (a silence > OUTAGE_S)."""
@@ -233,10 +276,11 @@ class MavsdkLink:
             self.control_loss = None
 
     def _on_armed(self, armed: bool) -> None:
-        self.telemetry.armed = bool(armed)
+        self.telemetry.armed, self.telemetry.armed_t = bool(armed), time.monotonic()
 
     def _on_landed(self, state) -> None:
         self.telemetry.landed_state = LandedState(state).name if not isinstance(state, LandedState) else state.name
+        self.telemetry.landed_t = time.monotonic()
 
     def _on_position(self, p) -> None:
         t = self.telemetry
