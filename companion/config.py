@@ -8,16 +8,40 @@ relative to that file. Any error names the file, the field and the bad value.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
+from .files import MAX_CONFIG_BYTES, read_text
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
+SAFE_NAME_MAX = 64
+
+
+def _safe_name(name: str) -> str:
+    # Names become folder and file names (flight records): nothing that climbs out of the folder,
+    # hides, or is too long for a file system.
+    ok = 0 < len(name) <= SAFE_NAME_MAX and name[0].isalnum() and all(c.isalnum() or c in "._-" for c in name)
+    if not ok or not name.isascii():
+        raise ValueError(f"must be a plain name: ASCII letters, digits, '.', '_' or '-', starting with a letter or "
+                         f"digit, at most {SAFE_NAME_MAX} characters (it names files and folders)")
+    return name
+
+
+SafeName = Annotated[str, AfterValidator(_safe_name)]
+
+
+class FieldRuleError(ValueError):
+    """A rule across fields, broken: names the field (below the model that checks it) and its value."""
+
+    def __init__(self, field: str, value, problem: str):
+        super().__init__(problem)
+        self.field, self.value, self.problem = field, value, problem
 
 
 class Strict(BaseModel):
@@ -57,6 +81,14 @@ class CameraConfig(Strict):
         if len(d) not in (4, 5, 8):
             raise ValueError("needs 4, 5 or 8 coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]])")
         return d
+
+    @model_validator(mode="after")
+    def _check_principal_point(self):
+        (w, h), k = self.image_size, self.camera_matrix
+        if not (0 < k[0][2] < w and 0 < k[1][2] < h):
+            raise FieldRuleError("camera_matrix", [k[0][2], k[1][2]],
+                                 f"principal point (cx, cy) must lie inside the {w}x{h} image")
+        return self
 
 
 # --------------------------------------------------------------------------- vehicle
@@ -105,6 +137,9 @@ ARUCO_DICTIONARIES = (
     "DICT_4X4_50", "DICT_4X4_100", "DICT_4X4_250", "DICT_5X5_50", "DICT_5X5_100",
     "DICT_6X6_50", "DICT_6X6_250", "DICT_APRILTAG_36h11",
 )
+# Markers in each dictionary (ids 0 .. n-1); AprilTag 36h11 has 587.
+ARUCO_DICTIONARY_SIZES = {name: int(name.rsplit("_", 1)[1]) for name in ARUCO_DICTIONARIES[:-1]}
+ARUCO_DICTIONARY_SIZES["DICT_APRILTAG_36h11"] = 587
 
 
 class ArucoPadConfig(Strict):
@@ -121,6 +156,10 @@ class ArucoPadConfig(Strict):
         ids = [m.id for m in self.markers]
         if len(ids) != len(set(ids)):
             raise ValueError(f"marker ids must be unique, got {ids}")
+        size = ARUCO_DICTIONARY_SIZES[self.dictionary]
+        for i, m in enumerate(self.markers):
+            if m.id >= size:
+                raise FieldRuleError(f"markers.{i}.id", m.id, f"not an id of {self.dictionary} (0 to {size - 1})")
         for m in self.markers:
             half = self.size_m / 2
             if abs(m.x_m) + m.size_m / 2 > half + 1e-9 or abs(m.y_m) + m.size_m / 2 > half + 1e-9:
@@ -260,6 +299,13 @@ class DescentConfig(Strict):
     """The estimate must have been updated this recently to descend at all."""
     timeout_s: PositiveFloat = 120.0
     """Retry if the descent has not reached the touchdown in this time."""
+
+    @model_validator(mode="after")
+    def _check_speeds(self):
+        if self.min_speed_m_s > self.max_speed_m_s:
+            raise FieldRuleError("min_speed_m_s", self.min_speed_m_s,
+                                 f"must not exceed max_speed_m_s ({self.max_speed_m_s})")
+        return self
 
 
 class TouchdownConfig(Strict):
@@ -450,7 +496,7 @@ class LandingTargetConfig(Strict):
 
 
 class Mission(Strict):
-    name: str
+    name: SafeName
     """Name of the mission, used in flight-record folder names."""
     vehicle: str = "../config/vehicle_quad.yaml"
     """Vehicle file (camera mount, speed limits), relative to this file."""
@@ -486,6 +532,14 @@ class Mission(Strict):
     link: LinkConfig = LinkConfig()
     """The MAVLink connection's rates and timeouts."""
 
+    @model_validator(mode="after")
+    def _check_heights(self):
+        # The committed final descent is blind: it must start below the height the pad is looked for from.
+        commit, approach = self.touchdown.commit_height_m, self.approach.altitude_m
+        if commit >= approach:
+            raise FieldRuleError("touchdown.commit_height_m", commit, f"must be below approach.altitude_m ({approach})")
+        return self
+
 
 class LoadedMission(BaseModel):
     """A mission with the vehicle and camera files it names, all validated."""
@@ -500,57 +554,131 @@ class LoadedMission(BaseModel):
 # --------------------------------------------------------------------------- loading
 
 
-def _read_yaml(path: Path) -> dict[str, Any]:
+class StrictYamlLoader(yaml.SafeLoader):
+    """PyYAML's SafeLoader, less what no configuration needs and a slip or an attack can use:
+    aliases (an alias bomb expands without end; a merged block hides where a value came from)
+    and deep nesting (PyYAML recurses per level)."""
+
+    MAX_DEPTH = 40
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.AliasEvent):
+            raise yaml.composer.ComposerError(None, None, "aliases (*name) are not allowed in a configuration",
+                                              self.peek_event().start_mark)
+        self._depth = getattr(self, "_depth", 0) + 1
+        try:
+            if self._depth > self.MAX_DEPTH:
+                raise yaml.composer.ComposerError(None, None, f"nested deeper than {self.MAX_DEPTH} levels",
+                                                  self.peek_event().start_mark)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, field: str, first_line: int, line: int):
+        self.field, self.first_line, self.line = field, first_line, line
+
+
+def _refuse_duplicate_keys(node, where: str = "") -> None:
+    """A key given twice: YAML keeps the last silently (a second `pad:` block moved the pad)."""
+    if isinstance(node, yaml.MappingNode):
+        seen: dict[str, int] = {}
+        for key, value in node.value:
+            name = key.value if isinstance(key, yaml.ScalarNode) else None
+            if name is not None and name in seen:
+                raise _DuplicateKey(f"{where}{name}", seen[name], key.start_mark.line + 1)
+            if name is not None:
+                seen[name] = key.start_mark.line + 1
+            _refuse_duplicate_keys(value, f"{where}{name}.")
+    elif isinstance(node, yaml.SequenceNode):
+        for i, item in enumerate(node.value):
+            _refuse_duplicate_keys(item, f"{where}{i}.")
+
+
+def parse_yaml(text: str, path, field: str | None = None):
+    """YAML text (a file's, or one `--set` value) to data, refusing aliases, duplicate keys and
+    deep nesting; errors name path (and field, for a value)."""
+    loader = StrictYamlLoader(text)
     try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(path, None, problem="file not found") from None
-    except OSError as exc:
-        raise ConfigError(path, None, problem=f"cannot read: {exc.strerror}") from None
-    try:
-        data = yaml.safe_load(text)
+        node = loader.get_single_node()
+        if node is None:
+            return None
+        _refuse_duplicate_keys(node)
+        return loader.construct_document(node)
+    except _DuplicateKey as dup:
+        raise ConfigError(path, f"{field}.{dup.field}" if field else dup.field,
+                          problem=f"given twice (lines {dup.first_line} and {dup.line}); YAML would silently keep "
+                                  "the second", has_value=False) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc)
-        raise ConfigError(path, None, problem=f"not valid YAML: {where}{problem}") from None
+        where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark and field is None else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(path, field, text if field else None, f"not valid YAML: {where}{problem}") from None
+    finally:
+        loader.dispose()
+
+
+def read_yaml_file(path: Path) -> dict[str, Any]:
+    """A configuration file's top-level mapping, through the one gate every file passes."""
+    path = Path(path)
+    text = read_text(path, MAX_CONFIG_BYTES, lambda problem: ConfigError(path, None, problem=problem))
+    data = parse_yaml(text, path)
     if not isinstance(data, dict):
         raise ConfigError(path, None, problem=f"expected a mapping at the top, found {type(data).__name__}")
-    _refuse_boolean_keys(path, data, "")
+    check_values(path, data)
     return data
 
 
-def _refuse_boolean_keys(path: Path, node, where: str) -> None:
-    """YAML 1.1 reads unquoted on / off / yes / no keys as booleans: say so, by name."""
+def check_values(path, node, where: str = "", blame: dict[str, Any] | None = None) -> None:
+    """Refuse what YAML reads but no field may hold: keys that YAML 1.1 turns into booleans, and
+    non-finite numbers (.inf, .nan, 1e999)."""
     if isinstance(node, dict):
         for key, value in node.items():
             if isinstance(key, bool):
                 field = f"{where}{key}"
-                raise ConfigError(path, field, problem="a key that YAML reads as true/false (an unquoted on, off, yes "
-                                  "or no); quote it, or use the documented name", has_value=False)
-            _refuse_boolean_keys(path, value, f"{where}{key}.")
+                raise ConfigError(_blamed(path, field, blame), field, problem="a key that YAML reads as true/false (an "
+                                  "unquoted on, off, yes or no); quote it, or use the documented name", has_value=False)
+            check_values(path, value, f"{where}{key}.", blame)
     elif isinstance(node, list):
         for i, item in enumerate(node):
-            _refuse_boolean_keys(path, item, f"{where}{i}.")
+            check_values(path, item, f"{where}{i}.", blame)
+    elif isinstance(node, float) and not math.isfinite(node):
+        field = where.rstrip(".")
+        raise ConfigError(_blamed(path, field, blame), field, node, "not a finite number")
 
 
-def _first_error(path: Path, exc: ValidationError) -> ConfigError:
+def _blamed(path, field: str | None, blame: dict[str, Any] | None):
+    """The file (or `--set`) that gave field: the override that set it or a section above it."""
+    for key, source in (blame or {}).items():
+        if field is not None and (field == key or field.startswith(key + ".")):
+            return source
+    return path
+
+
+def _first_error(path: Path, exc: ValidationError, blame: dict[str, Any] | None = None) -> ConfigError:
     err = exc.errors(include_url=False)[0]
     field = ".".join(str(p) for p in err["loc"]) or None
+    path = _blamed(path, field, blame)
     kind = err["type"]
     if kind == "missing":
         return ConfigError(path, field, problem="required field is missing", has_value=False)
     if kind == "extra_forbidden":
         return ConfigError(path, field, err.get("input"), "not a known field (misspelt?)")
+    rule = (err.get("ctx") or {}).get("error")
+    if isinstance(rule, FieldRuleError):
+        field = ".".join([*map(str, err["loc"]), rule.field])
+        return ConfigError(_blamed(path, field, blame), field, rule.value, rule.problem)
     msg = err["msg"].removeprefix("Value error, ")
     return ConfigError(path, field, err.get("input"), msg)
 
 
-def parse_model(model: type[BaseModel], data: dict[str, Any], path: Path):
+def parse_model(model: type[BaseModel], data: dict[str, Any], path: Path, blame: dict[str, Any] | None = None):
+    """blame: dotted field -> the source that set it (an override), for the error message."""
     try:
         return model.model_validate(data)
     except ValidationError as exc:
-        raise _first_error(path, exc) from None
+        raise _first_error(path, exc, blame) from None
 
 
 def _referenced(mission_path: Path, field: str, value: str) -> Path:
@@ -562,19 +690,21 @@ def _referenced(mission_path: Path, field: str, value: str) -> Path:
 
 def load_camera(path: str | Path) -> CameraConfig:
     path = Path(path)
-    return parse_model(CameraConfig, _read_yaml(path), path)
+    return parse_model(CameraConfig, read_yaml_file(path), path)
 
 
 def load_vehicle(path: str | Path) -> VehicleConfig:
     path = Path(path)
-    return parse_model(VehicleConfig, _read_yaml(path), path)
+    return parse_model(VehicleConfig, read_yaml_file(path), path)
 
 
-def apply_overrides(data: dict[str, Any], overrides: list[str], path: Path) -> dict[str, Any]:
-    """Apply `section.field=value` settings (value in YAML syntax) on top of a file's data."""
+def apply_overrides(data: dict[str, Any], overrides: list[str], path, blame: dict[str, Any] | None = None
+                    ) -> dict[str, Any]:
+    """Apply `section.field=value` settings (value in YAML syntax) on top of a file's data. path:
+    where the settings come from (a scenario file, or `--set`); blame records it per field."""
     for item in overrides:
         key, sep, text = item.partition("=")
-        if not sep or not key:
+        if not sep or not key or any(not part for part in key.split(".")):
             raise ConfigError(path, None, problem=f"override {item!r} is not of the form section.field=value")
         node = data
         parts = key.split(".")
@@ -582,13 +712,24 @@ def apply_overrides(data: dict[str, Any], overrides: list[str], path: Path) -> d
             node = node.setdefault(part, {})
             if not isinstance(node, dict):
                 raise ConfigError(path, key, text, "cannot set a field inside a non-mapping value")
-        node[parts[-1]] = yaml.safe_load(text)
+        value = parse_yaml(text, path, key)
+        check_values(path, value, f"{key}.")
+        node[parts[-1]] = value
+        if blame is not None:
+            blame[key] = path
     return data
 
 
-def load_mission(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> LoadedMission:
+def load_mission(path: str | Path, overrides: list[str] | tuple[str, ...] = (), *, override_source=None,
+                 scenario: tuple[Path, tuple[str, ...]] | None = None) -> LoadedMission:
+    """overrides: `section.field=value` settings, blamed on override_source (default: the mission
+    file) in errors; scenario: (scenario file, its mission_overrides), applied first."""
     path = Path(path)
-    mission = parse_model(Mission, apply_overrides(_read_yaml(path), list(overrides), path), path)
+    data, blame = read_yaml_file(path), {}
+    if scenario is not None:
+        apply_overrides(data, list(scenario[1]), scenario[0], blame)
+    apply_overrides(data, list(overrides), override_source or path, blame)
+    mission = parse_model(Mission, data, path, blame)
     vehicle = load_vehicle(_referenced(path, "vehicle", mission.vehicle))
     camera = load_camera(_referenced(path, "camera", mission.camera))
     return LoadedMission(path=path, mission=mission, vehicle=vehicle, camera=camera)
@@ -667,7 +808,7 @@ class ObserverConfig(Strict):
     """A ground observer node (`companion observe`): an upward camera that detects drones, tracks
     them, measures their height from their known width and reports them as ADSB_VEHICLE."""
 
-    name: str = "observer"
+    name: SafeName = "observer"
     """The node's name, for its log."""
     camera: str = "camera_ground.yaml"
     """Calibration file of the node's camera (relative to this file), as written by `companion calibrate`."""
@@ -698,7 +839,8 @@ class LoadedObserver(BaseModel):
 def load_observer(path: str | Path, overrides: list[str] | tuple[str, ...] = (), need_model: bool = True) -> LoadedObserver:
     """need_model: False where another detector is supplied (the simulator's ground truth)."""
     path = Path(path)
-    cfg = parse_model(ObserverConfig, apply_overrides(_read_yaml(path), list(overrides), path), path)
+    blame: dict[str, Any] = {}
+    cfg = parse_model(ObserverConfig, apply_overrides(read_yaml_file(path), list(overrides), "--set", blame), path, blame)
     camera = load_camera(_referenced(path, "camera", cfg.camera))
     model = _referenced(path, "detector.model", cfg.detector.model) if need_model else \
         (path.parent / cfg.detector.model).resolve()

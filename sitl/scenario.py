@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from companion.config import NonNegFloat, PositiveFloat, Strict, _read_yaml, parse_model
+from companion.config import NonNegFloat, PositiveFloat, SafeName, Strict, parse_model, read_yaml_file
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -239,9 +239,9 @@ class Airframe(Strict):
 
 
 class Scenario(Strict):
-    name: str
+    name: SafeName  # names the flight-record folder
     description: str = ""
-    seed: int = 1
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 1  # numpy's seeds are non-negative
     time_limit_s: PositiveFloat = 120.0
     home: Home = Home()
     start: Start = Start()
@@ -272,4 +272,4 @@ def scenario_path(name_or_path: str) -> Path:
 
 def load_scenario(name_or_path: str) -> tuple[Scenario, Path]:
     path = scenario_path(name_or_path)
-    return parse_model(Scenario, _read_yaml(path), path), path
+    return parse_model(Scenario, read_yaml_file(path), path), path
