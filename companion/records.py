@@ -18,6 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import ConfigError
+from .files import MAX_RECORD_BYTES, read_text
+
 CONTROL_EVERY_N_TICKS = 5  # 10 Hz of control lines is plenty to plot
 
 
@@ -86,16 +89,36 @@ class FlightRecorder:
         write_report(self.folder)
 
 
+# What each kind of log line must hold for the report: key -> how many numbers (0: any JSON value).
+LOG_LINE_FIELDS = {"control": {"pos": 3, "sp": 3}, "event": {"event": 0}}
+
+
 def read_log(folder: Path) -> list[dict]:
+    """A flight record's log lines, each checked for what the report reads from it."""
     path = Path(folder) / "log.jsonl"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no flight log here")
+
+    def refuse(problem, field=None, value=None):
+        return ConfigError(path, field, value, problem, has_value=field is not None and value is not None)
+
+    text = read_text(path, MAX_RECORD_BYTES, lambda problem: refuse(
+        "no flight log here" if problem == "file not found" else problem))
     out = []
-    for i, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+    for i, line in enumerate(text.splitlines(), 1):
         try:
-            out.append(json.loads(line))
+            obj = json.loads(line, parse_constant=lambda name: float("nan"))
         except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: line {i} is not JSON ({exc.msg})") from None
+            raise refuse(f"not JSON ({exc.msg})", f"line {i}") from None
+        if not isinstance(obj, dict) or not isinstance(obj.get("kind"), str):
+            raise refuse("not a log object with a 'kind'", f"line {i}")
+        if not isinstance(obj.get("t"), (int, float)) or isinstance(obj["t"], bool) or not np.isfinite(obj["t"]):
+            raise refuse("a time 't' (a number) is needed", f"line {i}.t", obj.get("t"))
+        for key, n in LOG_LINE_FIELDS.get(obj["kind"], {}).items():
+            value = obj.get(key)
+            if value is None or (n and not (isinstance(value, list) and len(value) >= n
+                                            and all(isinstance(v, (int, float)) for v in value[:n]))):
+                raise refuse(f"a {obj['kind']} line needs '{key}'" + (f" ({n} numbers)" if n else ""),
+                             f"line {i}.{key}", value)
+        out.append(obj)
     return out
 
 
@@ -130,7 +153,8 @@ def write_report(folder: Path) -> Path:
         ax_h.plot(t, sp[:, 2], lw=0.8, label="down setpoint (m/s)")
     truth_path = folder / "truth.json"
     if truth_path.is_file():
-        truth = json.loads(truth_path.read_text())
+        # The simulator's own file (it may hold NaN): through the gate, parsed as written.
+        truth = json.loads(read_text(truth_path, MAX_RECORD_BYTES, lambda problem: ConfigError(truth_path, None, problem=problem)))
         tr = np.array(truth["trajectory"], float)
         padt = np.array(truth["pad_ned"], float)
         if tr.size:

@@ -13,6 +13,7 @@ import numpy as np
 import onnxruntime as ort
 
 from ..errors import ModelFileError
+from ..files import MAX_LABEL_BYTES, MAX_MODEL_BYTES, checked_file, read_text
 
 LETTERBOX_FILL = 0
 # The shipped NanoDet-m has a free input size; 320 keeps it within the per-frame budget.
@@ -63,8 +64,8 @@ def planar_float(image_hwc: np.ndarray, reverse_channels: bool = False) -> np.nd
 
 
 def open_session(path: Path, threads: int = 2) -> ort.InferenceSession:
-    if not path.is_file():
-        raise ModelFileError(f"{path}: model file not found")
+    checked_file(path, MAX_MODEL_BYTES, lambda problem: ModelFileError(
+        f"{path}: {'model file not found' if problem == 'file not found' else problem}"))
     opts = ort.SessionOptions()
     opts.intra_op_num_threads = threads
     opts.inter_op_num_threads = 1
@@ -279,6 +280,18 @@ class OnnxDetector:
         if not _shapes_match(found, expected):
             raise ModelFileError(f"{self.path}: outputs do not match the {decoder_name} decoder with {len(labels)} "
                                  f"labels: expected {expected}, found {found}")
+        if any(not isinstance(d, int) for shape in found.values() for d in shape):
+            # Symbolic sizes pass any declared check (another role's model, the pad detector given as
+            # the obstacle model): one pass on a blank input shows the sizes it really gives.
+            blank = np.zeros((1, 3, size, size), np.float32)
+            try:
+                raw = self.session.run(None, {self.input_name: blank})
+            except Exception as exc:  # onnxruntime raises several types
+                raise ModelFileError(f"{self.path}: does not run at input {size} ({str(exc).splitlines()[0]})") from None
+            actual = {o.name: tuple(r.shape) for o, r in zip(self.session.get_outputs(), raw)}
+            if not _shapes_match(actual, expected):
+                raise ModelFileError(f"{self.path}: outputs do not fit the {decoder_name} decoder with {len(labels)} "
+                                     f"labels (is it a model for another role?): expected {expected}, it gives {actual}")
 
     def detect(self, image_bgr: np.ndarray, timestamp: float | None = None) -> list[Detection]:
         if image_bgr.ndim != 3 or image_bgr.shape[2] != 3 or image_bgr.dtype != np.uint8:
@@ -314,6 +327,9 @@ DEFAULT_OBSTACLE_LABELS = MODEL_DIR / "coco_labels.txt"
 
 
 def load_labels(path: Path) -> list[str]:
-    if not path.is_file():
-        raise ModelFileError(f"{path}: label file not found")
-    return [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    text = read_text(path, MAX_LABEL_BYTES, lambda problem: ModelFileError(
+        f"{path}: {'label file not found' if problem == 'file not found' else problem}"))
+    labels = [line.strip() for line in text.splitlines() if line.strip()]
+    if not labels:
+        raise ModelFileError(f"{path}: label file has no class names")
+    return labels
