@@ -24,7 +24,7 @@ from .safety.occlusion import PadSurfaceCheck
 from .safety.traffic import TrafficWatch
 from .sensors.frames import FrameSource
 from .vehicle.adsb import TrafficListener
-from .vehicle.landing_target import pymavlink_url
+from .vehicle.landing_target import pymavlink_url, url_problem
 
 OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
 
@@ -74,12 +74,35 @@ def make_obstacle_detector(loaded: LoadedMission):
                         input_size=cfg.input_size)
 
 
+def check_side_connections(loaded: LoadedMission, connect_url: str) -> None:
+    """Every second connection the mission will open (traffic, LANDING_TARGET, ground-station
+    commands), given or derivable from the MAVSDK URL, and well formed: before connecting."""
+    m = loaded.mission
+    wanted = []
+    if m.safety.enabled and m.safety.traffic.enabled:
+        wanted.append(("safety.traffic.url", m.safety.traffic.url))
+    if m.control == "landing_target":
+        wanted.append(("landing_target.url", m.landing_target.url))
+    if m.trigger.when == "command":
+        wanted.append(("trigger.command_url", m.trigger.command_url))
+    for field, url in wanted:
+        if url is None:
+            if pymavlink_url(connect_url) is None:
+                raise ConfigError(loaded.path, field, None, "needed unless --connect is a udpout:// URL", has_value=False)
+            continue
+        problem = url_problem(url, "pymavlink")
+        if problem:
+            raise ConfigError(loaded.path, field, url, problem)
+
+
 async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: SafetyChecker | None = None,
-                      on_transition=None, recorder=None, stop_requested=None, obstacle_detector=None) -> LandingResult:
+                      on_transition=None, recorder=None, stop_requested=None, obstacle_detector=None,
+                      pad_detector=None) -> LandingResult:
     """Run one landing on a connected link; returns when the landing has ended, one way or another.
 
     safety: a checker to use instead of the mission's own (tests); obstacle_detector: one to use
-    instead of the mission's model (the simulator's ground truth)."""
+    instead of the mission's model (the simulator's ground truth); pad_detector: one made (and
+    its model checked) before connecting."""
     m = loaded.mission
     camera = CameraModel.from_config(loaded.camera)
     monitor = None
@@ -92,7 +115,7 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
                                    detector is not None, traffic and TrafficWatch(m.safety.traffic, traffic, lambda: own_fix(link)),
                                    lambda: getattr(machine, "pad_expected_ned", None))
         safety = monitor
-    pipeline = PerceptionPipeline(frames, make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
+    pipeline = PerceptionPipeline(frames, pad_detector or make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
                                   m.estimation, camera, link.rangefinder, recorder,
                                   PadSurfaceCheck(pad_geometry(loaded), camera) if monitor else None, monitor)
     watchers = []

@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -137,6 +139,43 @@ class VideoCaptureSource(FrameSource):
     def _close(self) -> None:
         if self._cap is not None:
             self._cap.release()
+
+    def probe(self, timeout_s: float = 4.0) -> str | None:
+        """Open the source and read one frame, then let it go: None, or what is wrong with it
+        (checked before anything is sent to a vehicle)."""
+        import cv2
+
+        if self.spec.lstrip("-").isdigit() and int(self.spec) < 0:
+            return "a device index must be 0 or more"
+        source = int(self.spec) if self.spec.isdigit() else self.spec
+        if isinstance(source, str) and "://" not in source and "!" not in source and not Path(source).exists():
+            return "no such device or video file"
+        backend = cv2.CAP_GSTREAMER if "!" in self.spec else cv2.CAP_ANY
+        ms = int(timeout_s * 1000)
+        # OpenCV and FFmpeg print their own complaints on stderr: the answer is ours to give, in one line.
+        saved, devnull = os.dup(2), os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+        try:
+            cap = cv2.VideoCapture(source, backend, [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, ms, cv2.CAP_PROP_READ_TIMEOUT_MSEC, ms])
+            return self._probe_read(cap)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            os.close(devnull)
+
+    @staticmethod
+    def _probe_read(cap) -> str | None:
+        try:
+            if not cap.isOpened():
+                return "cannot open it (device, file, stream or pipeline)"
+            ok, image = cap.read()
+            if not ok or image is None:
+                return "opened, but no frame could be read"
+            if image.ndim != 3 or image.shape[2] != 3:
+                return f"expected colour (BGR) frames, got shape {image.shape}"
+            return None
+        finally:
+            cap.release()
 
 
 class VideoRecorder:

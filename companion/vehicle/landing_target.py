@@ -35,6 +35,31 @@ PX4_MODES = {"HOLD": (4, 3), "LAND": (4, 6), "PRECLAND": (4, 9), "RTL": (4, 5)}
 PX4_MODE_NAMES = {v: k for k, v in PX4_MODES.items()}
 
 
+def url_problem(url: str, kind: str) -> str | None:
+    """What is wrong with a connection URL (None: nothing). kind "mavsdk": udpin://HOST:PORT,
+    udpout://HOST:PORT, tcpin:// / tcpout://, serial:///dev/X[:BAUD]; kind "pymavlink": udpin:HOST:PORT,
+    udpout:HOST:PORT, udp:, tcp:, tcpin:, or a serial device /dev/X[,BAUD]."""
+    import re
+
+    if kind == "mavsdk":
+        m = re.fullmatch(r"(udpin|udpout|tcpin|tcpout)://([^:/\s]*):(\d+)", url)
+        serial = re.fullmatch(r"serial://(/dev/[^:\s]+|COM\d+)(:\d+)?", url)
+        form = "udpin://HOST:PORT, udpout://HOST:PORT, tcpin://, tcpout:// or serial:///dev/DEVICE:BAUD"
+    else:
+        m = re.fullmatch(r"(udpin|udpout|udp|udpbcast|tcp|tcpin):([^:/\s]*):(\d+)", url)
+        serial = re.fullmatch(r"(/dev/[^,\s]+|COM\d+)(,\d+)?", url)
+        form = "udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT or a serial device /dev/DEVICE[,BAUD]"
+    if serial:
+        return None
+    if not m:
+        return f"not a {kind} URL ({form})"
+    if not 0 < int(m.group(3)) < 65536:
+        return f"port {m.group(3)} is not between 1 and 65535"
+    if m.group(1).endswith("out") and not m.group(2):
+        return "an outgoing connection needs a host"
+    return None
+
+
 def pymavlink_url(mavsdk_url: str) -> str | None:
     """A second connection beside MAVSDK's: only where the autopilot serves several clients."""
     if mavsdk_url.startswith("udpout://"):
