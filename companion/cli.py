@@ -21,8 +21,8 @@ import time
 
 import click
 
-from .config import load_mission
-from .errors import CompanionError
+from .config import ARUCO_DICTIONARIES, ARUCO_DICTIONARY_SIZES, load_mission
+from .errors import CompanionError, ConfigError
 
 log = logging.getLogger("companion")
 
@@ -59,7 +59,38 @@ class PhasePrinter:
         click.echo(f"[{time.monotonic() - self.t0:6.1f} s] {phase.value:<15} {reason}", file=self.stream)
 
 
-@click.group()
+class OneLineErrors(click.Group):
+    """Every error a user can cause ends in one line on stderr and its exit code (2 for bad input),
+    never a traceback; `--log-level debug` shows the traceback too."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        debug = "debug" in (args if args is not None else sys.argv[1:])
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click.exceptions.Exit as exc:
+            sys.exit(exc.exit_code)
+        except click.Abort:
+            click.echo("aborted", err=True)
+            sys.exit(1)
+        except click.UsageError as exc:
+            if debug:
+                log.exception("usage error")
+            click.echo(f"error: {exc.format_message()}", err=True)
+            sys.exit(exc.exit_code)
+        except CompanionError as exc:
+            if debug:
+                log.exception("error")
+            _fail(exc)
+        except OSError as exc:  # an --out or --record-dir that cannot be written, a name too long
+            if debug:
+                log.exception("error")
+            where = f"{exc.filename}: " if exc.filename else ""
+            click.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            sys.exit(2)
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+@click.group(cls=OneLineErrors)
 @click.option("--log-level", default="warning", type=click.Choice(["debug", "info", "warning", "error"]),
               show_default=True)
 @click.pass_context
@@ -86,27 +117,31 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, rende
         render_scenario: str | None, record_dir: str, now: bool) -> None:
     """Connect to the autopilot and land on the mission's pad (at once, or on its trigger)."""
     _setup_logging(ctx.obj["log_level"])
-    from .daemon import fly_landing, make_obstacle_detector
+    from .daemon import check_side_connections, fly_landing, make_obstacle_detector, make_pad_detector
+    from .vehicle.landing_target import url_problem
 
-    try:
-        # Everything that can be wrong with the files, before anything touches the vehicle.
-        loaded = load_mission(mission_path, ["trigger.when=now"] if now else [])
-        obstacle_detector = make_obstacle_detector(loaded)
-        frames = _frame_source(camera_spec, loaded, url, render_url, render_scenario)
-    except CompanionError as exc:
-        _fail(exc)
-    from .vehicle.mavsdk_link import MavsdkLink
-
+    problem = url_problem(url, "mavsdk")
+    if problem:
+        raise click.BadParameter(f"{url!r}: {problem}", param_hint="--connect")
+    # Everything that can be wrong with the files, models, URLs and the camera, before anything
+    # is sent to the vehicle.
+    loaded = load_mission(mission_path, ["trigger.when=now"] if now else [], override_source="--now")
+    obstacle_detector = make_obstacle_detector(loaded)
+    pad_detector = make_pad_detector(loaded)
+    check_side_connections(loaded, url)
+    frames = _frame_source(camera_spec, loaded, url, render_url, render_scenario)
     from pathlib import Path
 
     from .records import FlightRecorder, new_run_folder
+    from .vehicle.mavsdk_link import MavsdkLink
 
     async def go(recorder):
         link = MavsdkLink(url, loaded.mission.link)
         try:
             await link.connect()
             return await fly_landing(loaded, link, frames, on_transition=PhasePrinter(sys.stdout), recorder=recorder,
-                                     stop_requested=stop_on_signals(), obstacle_detector=obstacle_detector)
+                                     stop_requested=stop_on_signals(), obstacle_detector=obstacle_detector,
+                                     pad_detector=pad_detector)
         finally:
             await link.close()
 
@@ -142,11 +177,9 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
     from sitl.run import simulate
     from sitl.scenario import load_scenario
 
-    try:
-        scenario, scenario_path = load_scenario(scenario_name)
-        loaded = load_mission(mission_path, [*scenario.mission_overrides, *overrides])
-    except CompanionError as exc:
-        _fail(exc)
+    scenario, scenario_path = load_scenario(scenario_name)
+    loaded = load_mission(mission_path, overrides, override_source="--set",
+                          scenario=(scenario_path, scenario.mission_overrides))
     out = sys.stderr if as_json else sys.stdout
     click.echo(f"mission {loaded.mission.name} ({mission_path}), scenario {scenario.name}: {scenario.description}", file=out)
     from pathlib import Path
@@ -192,7 +225,8 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
 @click.option("--config", "config_path", default="config/observer_sim.yaml", show_default=True,
               type=click.Path(dir_okay=False), help="observer node YAML")
 @click.option("--set", "overrides", multiple=True, metavar="SECTION.FIELD=VALUE", help="override a setting")
-@click.option("--duration", type=float, default=None, help="stop after this many seconds (default: until Ctrl-C)")
+@click.option("--duration", type=click.FloatRange(min=0, min_open=True, max=1e7), default=None,
+              help="stop after this many seconds (default: until Ctrl-C)")
 @click.option("--sim", "scenario_name", default=None,
               help="run the node in simulation over a scenario with a ground_node (e.g. observer_heights) and "
                    "print the table of true vs measured heights")
@@ -210,13 +244,10 @@ def observe(ctx: click.Context, config_path: str, overrides: tuple[str, ...], du
         from sitl.observer_study import format_height_table, observe_in_sim
         from sitl.scenario import load_scenario
 
-        try:
-            scenario, scenario_path = load_scenario(scenario_name)
-            loaded = load_mission(mission_path, scenario.mission_overrides)
-            if scenario.ground_node is None:
-                raise CompanionError(f"scenario {scenario.name} ({scenario_path}) has no ground_node")
-        except CompanionError as exc:
-            _fail(exc)
+        scenario, scenario_path = load_scenario(scenario_name)
+        loaded = load_mission(mission_path, scenario=(scenario_path, scenario.mission_overrides))
+        if scenario.ground_node is None:
+            raise ConfigError(scenario_path, "ground_node", problem="needed by --sim (the node to run)", has_value=False)
         click.echo(f"scenario {scenario.name}: {scenario.description}")
         record = observe_in_sim(loaded, scenario, scenario_path, overrides=overrides)
         click.echo(f"node: {record['frames']} frames processed, {len(record['reports'])} ADSB_VEHICLE reports sent")
@@ -225,12 +256,18 @@ def observe(ctx: click.Context, config_path: str, overrides: tuple[str, ...], du
     from .observer.node import ObserverNode
     from .sensors.frames import VideoCaptureSource
 
-    try:
-        node_cfg = load_observer(config_path, overrides)
-        node = ObserverNode(node_cfg)
-    except CompanionError as exc:
-        _fail(exc)
+    from .vehicle.landing_target import url_problem
+
+    node_cfg = load_observer(config_path, overrides)
     o = node_cfg.observer
+    # The outputs and the camera, checked before the node starts sending.
+    for i, out_url in enumerate(o.output.urls):
+        if url_problem(out_url, "pymavlink"):
+            raise ConfigError(node_cfg.path, f"output.urls.{i}", out_url, url_problem(out_url, "pymavlink"))
+    problem = VideoCaptureSource(o.source).probe()
+    if problem:
+        raise ConfigError(node_cfg.path, "source", o.source, problem)
+    node = ObserverNode(node_cfg)
     click.echo(f"observer {o.name}: camera {o.source}, reports to {', '.join(o.output.urls)}")
     frames = VideoCaptureSource(o.source)
 
@@ -253,7 +290,11 @@ def _frame_source(camera_spec: str, loaded, connect_url: str, render_url: str | 
     from .sensors.frames import VideoCaptureSource
 
     if camera_spec != "render:mavlink":
-        return VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s)
+        source = VideoCaptureSource(camera_spec, loaded.mission.estimation.camera_latency_s)
+        problem = source.probe()  # opened and read once, before the vehicle is touched
+        if problem:
+            raise click.BadParameter(f"{camera_spec!r}: {problem}", param_hint="--camera")
+        return source
     from sitl.mavlink_camera import MavlinkRenderSource
     from sitl.scenario import load_scenario
 
@@ -262,6 +303,10 @@ def _frame_source(camera_spec: str, loaded, connect_url: str, render_url: str | 
     render_url = render_url or pymavlink_url(connect_url)
     if render_url is None:
         raise click.UsageError("--camera render:mavlink needs --render-url for this --connect URL")
+    from .vehicle.landing_target import url_problem
+
+    if url_problem(render_url, "pymavlink"):
+        raise click.BadParameter(f"{render_url!r}: {url_problem(render_url, 'pymavlink')}", param_hint="--render-url")
     scenario = load_scenario(render_scenario)[0] if render_scenario else None
     return MavlinkRenderSource(render_url, loaded, scenario)
 
@@ -277,17 +322,13 @@ def report(folder: str) -> None:
     """Rebuild a flight record's report.png from its log."""
     from .records import write_report
 
-    try:
-        click.echo(f"wrote {write_report(folder)}")
-    except (FileNotFoundError, ValueError) as exc:
-        click.echo(f"error: {exc}", err=True)
-        sys.exit(2)
+    click.echo(f"wrote {write_report(folder)}")
 
 
 @main.command()
 @click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True,
               type=click.Path(dir_okay=False), help="mission YAML (pad and camera)")
-@click.option("--seed", default=0, show_default=True, help="random seed of the rendered views")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1), help="random seed of the rendered views")
 def ranging(mission_path: str, seed: int) -> None:
     """Print height above the pad by similar triangles and by PnP against simulated truth."""
     from sitl.ranging_study import format_table, ranging_table
@@ -311,18 +352,32 @@ def _board_spec(board: str, squares: str, square_mm: float, marker_mm: float, di
         sx, sy = (int(v) for v in squares.lower().split("x"))
     except ValueError:
         raise click.BadParameter(f"expected COLSxROWS such as 7x5, got {squares!r}", param_hint="--squares") from None
-    if board == "charuco" and not 0 < marker_mm < square_mm:
-        raise click.BadParameter(f"marker size {marker_mm} mm must be between 0 and the square size {square_mm} mm",
+    if not (2 <= sx <= MAX_BOARD_SQUARES and 2 <= sy <= MAX_BOARD_SQUARES):
+        raise click.BadParameter(f"{squares!r}: each side needs 2 to {MAX_BOARD_SQUARES} squares", param_hint="--squares")
+    if board == "charuco" and sx * sy // 2 > ARUCO_DICTIONARY_SIZES[dictionary]:
+        raise click.BadParameter(f"{squares!r}: a ChArUco board of {sx}x{sy} squares needs {sx * sy // 2} markers, more "
+                                 f"than {dictionary} has ({ARUCO_DICTIONARY_SIZES[dictionary]})", param_hint="--squares")
+    if max(sx, sy) * square_mm > MAX_SHEET_MM:
+        raise click.BadParameter(f"{square_mm:g}: {max(sx, sy)} squares of {square_mm:g} mm make a sheet over "
+                                 f"{MAX_SHEET_MM / 1000:g} m", param_hint="--square-mm")
+    if board == "charuco" and not marker_mm < square_mm:
+        raise click.BadParameter(f"marker size {marker_mm} mm must be smaller than the square size {square_mm} mm",
                                  param_hint="--marker-mm")
     return BoardSpec(board, sx, sy, square_mm / 1000.0, marker_mm / 1000.0, dictionary)
+
+
+MAX_BOARD_SQUARES = 40
+MAX_SHEET_MM = 1200.0  # a printed sheet up to A0; 300 dpi images of larger ones exhaust memory
+MAX_SHEET_PIXELS = 30000  # per side of a printable PNG
 
 
 BOARD_OPTIONS = [
     click.option("--board", type=click.Choice(["charuco", "checkerboard"]), default="charuco", show_default=True),
     click.option("--squares", default="7x5", show_default=True, help="squares across x down"),
-    click.option("--square-mm", type=float, default=30.0, show_default=True),
-    click.option("--marker-mm", type=float, default=22.0, show_default=True, help="ChArUco marker side"),
-    click.option("--dictionary", default="DICT_4X4_50", show_default=True),
+    click.option("--square-mm", type=click.FloatRange(min=0, min_open=True, max=1000), default=30.0, show_default=True),
+    click.option("--marker-mm", type=click.FloatRange(min=0, min_open=True, max=1000), default=22.0, show_default=True,
+                 help="ChArUco marker side"),
+    click.option("--dictionary", default="DICT_4X4_50", show_default=True, type=click.Choice(ARUCO_DICTIONARIES)),
 ]
 
 
@@ -335,11 +390,11 @@ def board_options(f):
 @main.command()
 @click.option("--images", "images_dir", type=click.Path(file_okay=False), help="folder of calibration images")
 @click.option("--camera", "camera_spec", default=None, help="or a live camera (VideoCapture source)")
-@click.option("--views", default=25, show_default=True, help="live camera: views to collect")
+@click.option("--views", default=25, show_default=True, type=click.IntRange(1, 1000), help="live camera: views to collect")
 @board_options
 @click.option("--model", type=click.Choice(["simple", "standard", "full"]), default="standard", show_default=True,
               help="distortion: simple = k1, k2; standard = k1, k2, p1, p2, k3; full = rational")
-@click.option("--max-rms", type=float, default=1.0, show_default=True, help="refuse a calibration worse than this (px)")
+@click.option("--max-rms", type=click.FloatRange(min=0, min_open=True, max=1e6), default=1.0, show_default=True, help="refuse a calibration worse than this (px)")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="camera YAML to write")
 def calibrate(images_dir, camera_spec, views, board, squares, square_mm, marker_mm, dictionary, model, max_rms, out_path):
     """Calibrate a camera from board views and write its camera file."""
@@ -431,6 +486,10 @@ def make_pad(mission_path, out_stem, dpi):
     except CompanionError as exc:
         _fail(exc)
     pad = pad_geometry_of(loaded.mission.pad)
+    side_px = pad.size_m * dpi / 0.0254
+    if side_px > MAX_SHEET_PIXELS:
+        raise click.BadParameter(f"{dpi}: a {pad.size_m:g} m pad at {dpi} dpi is {side_px:.0f} px a side, more than "
+                                 f"{MAX_SHEET_PIXELS}; lower --dpi", param_hint="--dpi")
     img = pad.draw(px_per_m=dpi / 0.0254)
     if isinstance(pad, ArucoPadGeometry):
         markers = ", ".join(f"id {m.id}: {m.size_m * 1000:.0f} mm at ({m.x_m * 1000:+.0f}, {m.y_m * 1000:+.0f}) mm"
@@ -447,9 +506,10 @@ def make_pad(mission_path, out_stem, dpi):
 
 @main.command()
 @click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True, type=click.Path(dir_okay=False))
-@click.option("--frames", default=40, show_default=True, help="rendered frames (a descent from 20 m to 1 m)")
-@click.option("--repeats", default=3, show_default=True, help="passes over the frames")
-@click.option("--threads", default=2, show_default=True, help="onnxruntime intra-op threads")
+@click.option("--frames", default=40, show_default=True, type=click.IntRange(1, 10000),
+              help="rendered frames (a descent from 20 m to 1 m)")
+@click.option("--repeats", default=3, show_default=True, type=click.IntRange(1, 1000), help="passes over the frames")
+@click.option("--threads", default=2, show_default=True, type=click.IntRange(1, 64), help="onnxruntime intra-op threads")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the figures as JSON")
 def bench(mission_path, frames, repeats, threads, json_out):
     """Time each pipeline stage per frame: median, p99, FPS and CPU time."""
@@ -477,8 +537,8 @@ if __name__ == "__main__":
 
 @main.command("safety-study")
 @click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True, type=click.Path(dir_okay=False))
-@click.option("--runs", default=50, show_default=True, help="randomized scenarios to fly")
-@click.option("--seed", default=0, show_default=True, help="seed of the randomization")
+@click.option("--runs", default=50, show_default=True, type=click.IntRange(1, 100000), help="randomized scenarios to fly")
+@click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1), help="seed of the randomization")
 @click.option("--detector", type=click.Choice(["ground_truth", "model"]), default="ground_truth", show_default=True,
               help="the simulator's ground-truth detector (the safety logic) or the shipped model")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the rows as JSON")
@@ -568,8 +628,8 @@ def replay(source, mission_path, out_dir, no_obstacles):
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="default: the shipped model's training folder (pattern: its last stage's, data/pattern_train_seed4; "
                    "the earlier stages train on --seed 1 --images 8000 --out data/pattern_train), or data/<task>_test")
-@click.option("--images", type=int, default=None, help="default: the experiment's count")
-@click.option("--seed", type=int, default=None, help="default: the split's seed")
+@click.option("--images", type=click.IntRange(1, 10**7), default=None, help="default: the experiment's count")
+@click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=None, help="default: the split's seed")
 def make_dataset(task, split, out_dir, images, seed):
     """Render synthetic scenes with COCO labels: the pattern pad (copy-paste, seed 000 §3.1) or
     drones against the sky (320 px windows of the ground camera's frame; test: whole 1280x960 frames)."""
@@ -600,8 +660,8 @@ def make_dataset(task, split, out_dir, images, seed):
 
 @main.command()
 @click.option("--exp", "exp_name", default="ayolox", show_default=True, help="experiment (companion/training/experiment.py)")
-@click.option("--epochs", type=int, default=None, help="override the experiment's epochs (quick trials)")
-@click.option("--threads", type=int, default=None, help="torch threads (default: the experiment's)")
+@click.option("--epochs", type=click.IntRange(1, 100000), default=None, help="override the experiment's epochs (quick trials)")
+@click.option("--threads", type=click.IntRange(1, 64), default=None, help="torch threads (default: the experiment's)")
 @click.option("--resume", is_flag=True, help="continue an interrupted run of the same recipe from its last epoch's checkpoint")
 def train(exp_name, epochs, threads, resume):
     """Train a detector on CPU and export ONNX (needs the `train` extra: torch): the pattern pad's
@@ -640,9 +700,9 @@ def train(exp_name, epochs, threads, resume):
               help="ONNX model(s); default: the task's shipped models (pattern: A-YOLOX and its no-CBAM baseline)")
 @click.option("--test-dir", type=click.Path(file_okay=False), default=None, help="COCO test set; default: data/pattern_test "
               "or data/drone_test (rendered first if missing)")
-@click.option("--threads", default=2, show_default=True, help="onnxruntime intra-op threads")
+@click.option("--threads", default=2, show_default=True, type=click.IntRange(1, 64), help="onnxruntime intra-op threads")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the figures as JSON")
-@click.option("--score", type=float, default=0.3, show_default=True,
+@click.option("--score", type=click.FloatRange(0, 1, min_open=True, max_open=True), default=0.3, show_default=True,
               help="drone task: the operating score threshold for P, R and F1 (mAP uses the whole curve)")
 @click.option("--input-size", type=click.IntRange(64, 1280), default=None,
               help="pattern task: the network input the 320 px test scenes are letterboxed into; default: each "
@@ -666,6 +726,7 @@ def evaluate_models(task, models, test_dir, threads, json_out, score, input_size
 def _evaluate_task(task, models, test_dir, threads, score, input_size):
     from pathlib import Path
 
+    from .files import check_coco_annotations
     from .training.evaluation import PAD_NMS_IOU, evaluate, format_table
     from .training.experiment import EXPERIMENTS, STAGES, TEST_DIR, TEST_IMAGES, TEST_SEED
     from .training.synthetic import HARD_CONDITIONS, write_dataset
@@ -678,6 +739,7 @@ def _evaluate_task(task, models, test_dir, threads, score, input_size):
             click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
             sys.exit(2)
         write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
+    check_coco_annotations(test / "annotations.json")
     if models:
         named = [(Path(m).stem, Path(m)) for m in models]
         _require_files([p for _, p in named])
@@ -709,6 +771,7 @@ def _evaluate_drone_models(models, test_dir, threads, score):
     """`companion eval --task drone`: seed 002 Table 3's layout, float variants and INT8 models."""
     from pathlib import Path
 
+    from .files import check_coco_annotations
     from .training import experiment as E
     from .training import sky
     from .training.drone_synthetic import CLASSES, FRAME, write_dataset
@@ -720,6 +783,7 @@ def _evaluate_drone_models(models, test_dir, threads, score):
             click.echo(f"error: {test / 'annotations.json'}: no COCO test set there", err=True)
             sys.exit(2)
         write_dataset(test, E.DRONE_TEST_IMAGES, E.DRONE_TEST_SEED, sky.HARD, full_frame=True)
+    check_coco_annotations(test / "annotations.json")
     if models:
         named = [(Path(m).stem, Path(m)) for m in models]
         _require_files([p for _, p in named])
