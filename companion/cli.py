@@ -153,7 +153,8 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, rende
         _fail(exc)
     recorder.close({"outcome": result.outcome.value, "reason": result.reason, "retries": result.retries,
                     "holds": result.holds, "time_per_phase_s": result.time_per_phase(),
-                    "height_sources": result.height_sources, "perception": result.perception})
+                    "height_sources": result.height_sources, "perception": result.perception,
+                    "landing_estimate": result.landing_estimate})
     click.echo(f"outcome: {result.outcome.value} ({result.reason}); flight record: {recorder.folder}")
     sys.exit(0 if result.landed or _stopped_cleanly(result) else 1)
 
@@ -205,7 +206,7 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
         click.echo(f"outcome: {summary['outcome']} ({summary['reason']})")
         if err is not None:
             td = summary["autopilot"]["touchdown"]
-            click.echo(f"landing error: {err * 100:.1f} cm (north {td['error_north_m'] * 100:+.1f} cm, "
+            click.echo(f"landing error (simulator's truth): {err * 100:.1f} cm (north {td['error_north_m'] * 100:+.1f} cm, "
                        f"east {td['error_east_m'] * 100:+.1f} cm), heading error {td['yaw_error_deg']:+.1f} deg")
         else:
             click.echo("landing error: no touchdown")

@@ -52,6 +52,7 @@ class SimOutcome:
             "height_sources": r.height_sources if r else {},
             "perception": r.perception if r else {},
             "safety": r.safety if r else {},
+            "landing_estimate": r.landing_estimate if r else {},
         }
         out["autopilot"] = self.record.summary()
         if self.ground_node is not None:

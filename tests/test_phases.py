@@ -454,3 +454,22 @@ def test_only_a_confirmed_failsafe_is_resumed_after_an_outage(demo_mission, fail
     else:
         assert result.outcome is Phase.PILOT_OVERRIDE and link.offboard_starts == 1
         assert link.handovers == [] and link.telemetry.flight_mode == "HOLD"
+
+
+@pytest.mark.parametrize("nis", [2.0, 60.0])
+def test_the_landing_error_is_labelled_as_the_estimate_and_flagged_when_inconsistent(demo_mission, nis):
+    import dataclasses
+
+    class Pipeline(ScriptedPipeline):
+        @property
+        def estimate(self):
+            est = ScriptedPipeline.estimate.fget(self)
+            return dataclasses.replace(est, consistency_nis=nis)  # measurements agreeing, or the GPS wandering
+
+    link = FakeLink(start_ned=(0.0, 0.0, -3.0))
+    m = mission(demo_mission, approach={"altitude_m": 3.0}, descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    result = run(LandingStateMachine(m, link, Pipeline()))
+    le = result.landing_estimate
+    assert result.outcome is Phase.LANDED and "not the truth" in le["basis"] and le["error_m"] < 0.05
+    assert le["trusted"] is (nis < 9)
+    assert ("not to be trusted" in result.transitions[-1].reason) is (nis >= 9)

@@ -10,6 +10,7 @@ forward to the time it is asked for, so the controller acts on where the pad is 
 
 from __future__ import annotations
 
+import collections
 import math
 from dataclasses import dataclass
 
@@ -35,6 +36,7 @@ INITIAL_VELOCITY_SIGMA_M_S = 0.5
 # row mean the estimate itself is wrong and it restarts.
 GATE_SIGMAS = 5.0
 RESTART_AFTER_OUTLIERS = 4
+CONSISTENCY_WINDOW = 20  # measurements behind TargetEstimate.consistency_nis
 HEADING_SMOOTHING = 0.3
 # The pad's velocity is used (fed forward, and to predict the pad while it is out of view) only
 # once it stands out of its own noise: a static pad must not drift away on velocity noise.
@@ -60,6 +62,11 @@ class TargetEstimate:
     last_measurement_t: float
     measurements: int
     heading_known: bool = True
+    # How well the recent measurements agree with the estimate: the median normalised innovation
+    # (chi-square, 3 degrees of freedom: about 2.4 when consistent; NaN before there are any), and
+    # how often the filter restarted because the pad jumped in the local frame.
+    consistency_nis: float = math.nan
+    restarts: int = 0
 
     @property
     def horizontal_sigma_m(self) -> float:
@@ -100,6 +107,8 @@ class TargetEstimator:
         self._count = 0
         self._outliers = 0
         self._last_meas_t = -math.inf
+        self._nis: collections.deque[float] = collections.deque(maxlen=CONSISTENCY_WINDOW)
+        self._restarts = 0
 
     def _process_noise(self, dt: float) -> np.ndarray:
         q = np.zeros((5, 5))
@@ -143,9 +152,11 @@ class TargetEstimator:
         innovation = z - kf.H @ kf.x
         s = kf.H @ kf.P @ kf.H.T + kf.R
         d2 = (innovation.T @ np.linalg.solve(s, innovation)).item()
+        self._nis.append(d2)  # rejected ones too: they are the disagreement
         if d2 > GATE_SIGMAS**2:
             self._outliers += 1
             if self._outliers >= RESTART_AFTER_OUTLIERS:
+                self._restarts += 1
                 self._start(m)
                 return True
             return False
@@ -176,5 +187,6 @@ class TargetEstimator:
             x = f @ x
             p = f @ p @ f.T + self._process_noise(dt)
         heading = self._heading if self._heading is not None else 0.0
+        nis = float(np.median(self._nis)) if self._nis else math.nan
         return TargetEstimate(x[:3].copy(), x[3:5].copy(), heading, p.copy(), t, self._last_meas_t, self._count,
-                              self._heading is not None)
+                              self._heading is not None, nis, self._restarts)

@@ -49,6 +49,10 @@ TRIGGER_POLL_S = 0.1
 # does not report a landed state): this close to the pad and not moving vertically.
 CONTACT_HEIGHT_M = 0.1
 CONTACT_VERTICAL_SPEED_M_S = 0.1
+# The landing error the companion reports is its own estimate (pad estimate against its own
+# position), not the truth; these make it one not to trust in the flight record.
+ESTIMATE_DOUBT_NIS = 9.0  # median normalised innovation; ~2.4 when measurements agree
+ESTIMATE_DOUBT_SIGMA_M = 0.10
 
 
 class Phase(enum.Enum):
@@ -94,6 +98,8 @@ class LandingResult:
     safety: dict = field(default_factory=dict)
     # What perception did with the frames (PerceptionPipeline.counters).
     perception: dict = field(default_factory=dict)
+    # Where it came down by the companion's own estimate, what that rests on, and whether to trust it.
+    landing_estimate: dict = field(default_factory=dict)
 
     @property
     def landed(self) -> bool:
@@ -177,6 +183,7 @@ class LandingStateMachine:
             Phase.LINK_LOST: self.run_state_link_lost,
         }
         self.link_lost_from: Phase | None = None
+        self.landing: dict = {}
 
     # ------------------------------------------------------------------ helpers
 
@@ -320,18 +327,40 @@ class LandingStateMachine:
         self._enter(Phase.TOUCHDOWN, reason)
         return True
 
-    def where_it_came_down(self) -> str:
-        """The touchdown point against the pad, as the companion knows it: its own estimate of the
-        pad (vision, or the surveyed position without one), never the truth."""
+    def landing_estimate(self) -> dict:
+        """The touchdown point against the pad as the companion knows it: its pad estimate (vision,
+        or the surveyed position without one) against its own position estimate, never the truth;
+        with the reasons, if any, not to trust it (a GPS that wandered moves both)."""
         est = self.pipeline.estimate
         pos = self.position()
-        if est is not None:
-            off = float(np.linalg.norm(est.position_ned[:2] - pos[:2]))
-            return f"{off * 100:.0f} cm from the pad centre by the companion's estimate"
-        if self.pad_expected_ned is not None:
-            off = float(np.linalg.norm(self.pad_expected_ned[:2] - pos[:2]))
-            return f"{off:.1f} m from the surveyed pad position (pad never seen)"
-        return "position against the pad unknown"
+        if est is None:
+            off = float(np.linalg.norm(self.pad_expected_ned[:2] - pos[:2])) if self.pad_expected_ned is not None else None
+            return {"error_m": off, "basis": "surveyed pad position against the vehicle's position estimate",
+                    "trusted": False, "doubts": ["the pad was never seen"]}
+        doubts = []
+        age = est.age(self.now())
+        if age > self.m.descent.blind_estimate_max_age_s:
+            doubts.append(f"last pad measurement {age:.1f} s before touchdown")
+        if est.horizontal_sigma_m > ESTIMATE_DOUBT_SIGMA_M:
+            doubts.append(f"pad estimate sigma {est.horizontal_sigma_m * 100:.0f} cm")
+        if est.consistency_nis > ESTIMATE_DOUBT_NIS:
+            doubts.append(f"pad measurements disagree with the estimate (median NIS {est.consistency_nis:.0f}, about 2.4 "
+                          "when consistent): the vehicle's position estimate is moving under it")
+        if est.restarts:
+            doubts.append(f"the pad estimate restarted {est.restarts} times (the pad jumped in the local frame)")
+        off = float(np.linalg.norm(est.position_ned[:2] - pos[:2]))
+        return {"error_m": round(off, 4), "basis": "the companion's pad estimate against its position estimate (not the truth)",
+                "trusted": not doubts, "doubts": doubts}
+
+    def where_it_came_down(self) -> str:
+        le = self.landing_estimate()
+        self.landing = le
+        if le["error_m"] is None:
+            return "position against the pad unknown"
+        what = "from the pad centre by the companion's estimate" if le["doubts"] != ["the pad was never seen"] \
+            else "from the surveyed pad position (pad never seen)"
+        trust = "" if le["trusted"] else f" (not to be trusted: {le['doubts'][0]})"
+        return f"{le['error_m'] * 100:.0f} cm {what}{trust}"
 
     def touchdown_evidence(self) -> str | None:
         """Why the vehicle counts as on the ground (None: it does not). After an outage, only state
@@ -524,7 +553,7 @@ class LandingStateMachine:
             t_go = height / self.m.touchdown.speed_m_s
             drift = (np.array(self.link.telemetry.velocity_ned[:2]) - est.velocity_ne) * t_go
             if self.centering.inside_cone(error - drift, height):
-                await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off")
+                await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off by the estimate")
                 return
         # No recent evidence that the pad is clear pauses the descent (the hold follows if it lasts).
         vz = self.centering.descent_speed(height) if (centred and certain and recent and verdict.clear) else 0.0
@@ -725,4 +754,5 @@ class LandingStateMachine:
         summary = getattr(self.safety, "summary", None)
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
                              self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
-                             summary() if summary is not None else {}, dict(getattr(self.pipeline, "counters", {})))
+                             summary() if summary is not None else {}, dict(getattr(self.pipeline, "counters", {})),
+                             self.landing)
