@@ -123,6 +123,7 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, rende
     problem = url_problem(url, "mavsdk")
     if problem:
         raise click.BadParameter(f"{url!r}: {problem}", param_hint="--connect")
+    writable_output(record_dir, "--record-dir", is_folder=True)
     # Everything that can be wrong with the files, models, URLs and the camera, before anything
     # is sent to the vehicle.
     loaded = load_mission(mission_path, ["trigger.when=now"] if now else [], override_source="--now")
@@ -178,6 +179,7 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
     from sitl.run import simulate
     from sitl.scenario import load_scenario
 
+    writable_output(record_dir, "--record-dir", is_folder=True)
     scenario, scenario_path = load_scenario(scenario_name)
     loaded = load_mission(mission_path, overrides, override_source="--set",
                           scenario=(scenario_path, scenario.mission_overrides))
@@ -312,6 +314,28 @@ def _frame_source(camera_spec: str, loaded, connect_url: str, render_url: str | 
     return MavlinkRenderSource(render_url, loaded, scenario)
 
 
+def writable_output(path: str | None, option: str, is_folder: bool = False) -> None:
+    """An output's place must be a folder this process may write into (the first one that exists
+    on the way up, as missing ones are made): checked before the work whose result goes there."""
+    import os
+    from pathlib import Path
+
+    if path is None:
+        return
+    target = Path(path)
+    if is_folder and target.exists() and not target.is_dir():
+        raise click.BadParameter(f"{path!r}: exists and is not a folder", param_hint=option)
+    if not is_folder and target.is_dir():
+        raise click.BadParameter(f"{path!r}: is a folder, not a file", param_hint=option)
+    place = target if is_folder else target.parent
+    while not place.exists() and place != place.parent:
+        place = place.parent
+    if not place.is_dir():
+        raise click.BadParameter(f"{path!r}: {place} is not a folder", param_hint=option)
+    if not os.access(place, os.W_OK | os.X_OK):
+        raise click.BadParameter(f"{path!r}: {place} is not writable", param_hint=option)
+
+
 def _stopped_cleanly(result) -> bool:
     """Asked to stop (SIGTERM), and the vehicle was handed to its fallback: a clean exit."""
     return result.outcome.value == "fallback" and result.reason == "companion asked to stop"
@@ -404,6 +428,13 @@ def calibrate(images_dir, camera_spec, views, board, squares, square_mm, marker_
     from .calibration import calibrate_views, check_and_write, load_images
 
     spec = _board_spec(board, squares, square_mm, marker_mm, dictionary)
+    writable_output(out_path, "--out")
+    if images_dir is None and camera_spec is not None:
+        from .sensors.frames import VideoCaptureSource
+
+        problem = VideoCaptureSource(camera_spec).probe()
+        if problem:
+            raise click.BadParameter(f"{camera_spec!r}: {problem}", param_hint="--camera")
     try:
         if images_dir:
             images, names = load_images(Path(images_dir))
@@ -464,6 +495,7 @@ def make_board(board, squares, square_mm, marker_mm, dictionary, out_stem):
     from .printing import write_sheet
 
     spec = _board_spec(board, squares, square_mm, marker_mm, dictionary)
+    writable_output(out_stem, "--out")
     img = spec.draw(px_per_m=300 / 0.0254)
     caption = (f"{board} {spec.squares_x}x{spec.squares_y}, squares {square_mm:g} mm"
                + (f", markers {marker_mm:g} mm, {dictionary}" if board == "charuco" else ""))
@@ -482,10 +514,8 @@ def make_pad(mission_path, out_stem, dpi):
     from .pads import SMALL_HALF_SIDE, ArucoPadGeometry, pad_geometry_of
     from .printing import write_sheet
 
-    try:
-        loaded = load_mission(mission_path)
-    except CompanionError as exc:
-        _fail(exc)
+    writable_output(out_stem, "--out")
+    loaded = load_mission(mission_path)
     pad = pad_geometry_of(loaded.mission.pad)
     side_px = pad.size_m * dpi / 0.0254
     if side_px > MAX_SHEET_PIXELS:
@@ -516,10 +546,8 @@ def bench(mission_path, frames, repeats, threads, json_out):
     """Time each pipeline stage per frame: median, p99, FPS and CPU time."""
     from .bench import bench_json, format_bench, run_bench
 
-    try:
-        loaded = load_mission(mission_path)
-    except CompanionError as exc:
-        _fail(exc)
+    writable_output(json_out, "--json-out")
+    loaded = load_mission(mission_path)
     import os
 
     results = run_bench(loaded, frames, repeats, threads)
@@ -554,10 +582,8 @@ def safety_study(ctx, mission_path, runs, seed, detector, json_out):
 
     from sitl.safety_study import format_table, run_study, write_json
 
-    try:
-        load_mission(mission_path)
-    except CompanionError as exc:
-        _fail(exc)
+    writable_output(json_out, "--json-out")
+    load_mission(mission_path)
     bar = tqdm(total=runs, desc="safety study", unit="run", file=sys.stderr)
 
     def progress(row):
@@ -578,6 +604,7 @@ def reference(out):
     """Print (or write) the configuration reference, generated from the schema."""
     from .reference import reference_markdown
 
+    writable_output(out, "--out")
     text = reference_markdown()
     if out:
         from pathlib import Path
@@ -607,6 +634,7 @@ def replay(source, mission_path, out_dir, no_obstacles):
 
     source = Path(source)
     out = Path(out_dir) if out_dir else (source if source.is_dir() else source.parent) / "replay"
+    writable_output(str(out), "--out", is_folder=True)
     try:
         loaded = load_mission(mission_path)
         detector = None
@@ -713,6 +741,7 @@ def evaluate_models(task, models, test_dir, threads, json_out, score, input_size
     import dataclasses
     from pathlib import Path
 
+    writable_output(json_out, "--json-out")
     if input_size is not None and input_size % 32:  # before any test set is rendered
         click.echo(f"error: --input-size {input_size}: must be a multiple of 32 (the network's largest stride)", err=True)
         sys.exit(2)

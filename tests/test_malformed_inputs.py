@@ -192,6 +192,8 @@ CASES = {
     "make-board negative --square-mm": (lambda t: ["make-board", "--square-mm", "-5", "--out", t / "b"], ["--square-mm", "-5"]),
     "make-pad 100 m pad": (lambda t: ["make-pad", "--mission", write(t, "m.yaml", mission_text(pad="  aruco: {size_m: 100}\n")),
                                       "--out", t / "p"], ["--dpi", "100 m"]),
+    "bench --json-out that cannot be written": (lambda t: ["bench", "--json-out", write(t, "f", "") / "b.json"], ["--json-out", "f/b.json"]),
+    "calibrate --camera that does not open": (lambda t: ["calibrate", "--camera", "97", "--out", t / "cam.yaml"], ["--camera", "97"]),
     "reference --out that cannot be created": (lambda t: ["reference", "--out", write(t, "f", "") / "ref.md"], ["f"]),
 }
 
