@@ -371,7 +371,8 @@ class LandingStateMachine:
             return None
         if t.landed_state == "ON_GROUND":
             return "the autopilot reports the vehicle on the ground"
-        if not t.armed:
+        low = self.phase in (Phase.TOUCHDOWN, Phase.LINK_LOST) or self.height_above_pad() < self.m.touchdown.commit_height_m
+        if not t.armed and low:  # (disarmed high up is no landing: a kill switch, not a touchdown)
             return "the vehicle is disarmed"
         if self.phase is Phase.LINK_LOST and self.link_lost_from is Phase.TOUCHDOWN:
             vz = float(t.velocity_ned[2])
