@@ -60,7 +60,9 @@ def test_a_touchdown_during_a_short_outage_ends_the_landing(outage_s):
     # Nothing after the outage asks for a mode, and no setpoint after it climbs.
     assert not [c for c in rec.commands() if c[0] > drop_t and c[1] in MODE_COMMANDS]
     assert not [s for s in rec.setpoints() if s[0] > drop_t + outage_s and s[5] < -0.05]
-    assert not rec.raw["trajectory"][-1][-1]  # disarmed at the end (by the companion or the autopilot)
+    # Still armed when the link came back after 1.5 s (the companion disarmed it); auto-disarmed within 4 s.
+    cause = "disarm command" if outage_s < 2.3 else "auto-disarm after landing"
+    assert f"disarmed ({cause})" in rec.events() and not rec.raw["trajectory"][-1][-1]
     assert out.landing_error_m < 0.10
     assert "by the companion's estimate" in r.transitions[-1].reason
 
