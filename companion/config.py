@@ -16,7 +16,7 @@ import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import ConfigError
-from .files import MAX_CONFIG_BYTES, read_text
+from .files import MAX_CONFIG_BYTES, checked_file, read_text
 
 PositiveFloat = Annotated[float, Field(gt=0)]
 NonNegFloat = Annotated[float, Field(ge=0)]
@@ -683,9 +683,9 @@ def parse_model(model: type[BaseModel], data: dict[str, Any], path: Path, blame:
 
 def _referenced(mission_path: Path, field: str, value: str) -> Path:
     target = (mission_path.parent / value).resolve()
-    if not target.is_file():
+    if not target.exists():
         raise ConfigError(mission_path, field, value, f"no such file ({target})")
-    return target
+    return checked_file(target, MAX_CONFIG_BYTES, lambda problem: ConfigError(mission_path, field, value, f"{problem} ({target})"))
 
 
 def load_camera(path: str | Path) -> CameraConfig:

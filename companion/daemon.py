@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from pathlib import Path
@@ -10,7 +11,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .config import LoadedMission
-from .errors import ConfigError
+from .errors import ConfigError, ModelFileError
 from .estimation.ground import GroundProjector
 from .landing.autopilot_landing import AutopilotLandingMachine
 from .landing.phases import LandingResult, LandingStateMachine, Phase
@@ -45,8 +46,9 @@ def make_pad_detector(loaded: LoadedMission):
         cfg = pad.pattern
         model = (loaded.path.parent / cfg.model).resolve() if cfg.model else DEFAULT_PATTERN_MODEL
         threads = min(cfg.threads, len(os.sched_getaffinity(0)))
-        return PatternPadDetector(pad_geometry(loaded), camera, model, cfg.score_threshold, cfg.acquisition_input_size,
-                                  cfg.tracking_input_size, threads, cfg.tracking_window_px)
+        with model_named_by(loaded, "pad.pattern.model", model):
+            return PatternPadDetector(pad_geometry(loaded), camera, model, cfg.score_threshold,
+                                      cfg.acquisition_input_size, cfg.tracking_input_size, threads, cfg.tracking_window_px)
     raise ValueError(f"unknown pad type {pad.type!r}")
 
 
@@ -63,15 +65,26 @@ def make_obstacle_detector(loaded: LoadedMission):
     base = loaded.path.parent
     model = (base / cfg.model).resolve() if cfg.model else DEFAULT_OBSTACLE_MODEL
     labels_path = (base / cfg.labels).resolve() if cfg.labels else DEFAULT_OBSTACLE_LABELS
-    labels = load_labels(Path(labels_path))
+    with model_named_by(loaded, "safety.obstacles.labels", labels_path):
+        labels = load_labels(Path(labels_path))
     for field in ("classes", "print_lookalikes"):
         unknown = [c for c in getattr(cfg, field) if c not in labels]
         if unknown:
             raise ConfigError(loaded.path, f"safety.obstacles.{field}", unknown[0],
                               f"not a class of the model (labels in {labels_path})")
     threads = min(cfg.threads, len(os.sched_getaffinity(0)))
-    return OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=set(cfg.classes),
-                        input_size=cfg.input_size)
+    with model_named_by(loaded, "safety.obstacles.model", model):
+        return OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=set(cfg.classes),
+                            input_size=cfg.input_size)
+
+
+@contextlib.contextmanager
+def model_named_by(loaded: LoadedMission, field: str, path: Path):
+    """A model or label file that cannot be used, reported as the mission field that named it."""
+    try:
+        yield
+    except ModelFileError as exc:
+        raise ConfigError(loaded.path, field, str(path), str(exc).removeprefix(f"{path}: ")) from None
 
 
 def check_side_connections(loaded: LoadedMission, connect_url: str) -> None:

@@ -138,6 +138,8 @@ CASES = {
                                           ["cam.yaml", "camera_matrix", "inside"]),
     "NaN in the camera mount": (lambda t: ["sim", "--mission", with_vehicle(t, "camera_mount: {offset_frd_m: [0, .nan, 0]}\n")],
                                 ["veh.yaml", "camera_mount.offset_frd_m.1", "finite"]),
+    "camera file that is a FIFO": (lambda t: ["sim", "--mission", write(t, "m.yaml", mission_text().replace(
+        str(REPO / "config" / "camera_sim.yaml"), str(fifo(t))))], ["m.yaml", "'camera'", "not a regular file"]),
     # --- --set
     "--set value that is not YAML": (lambda t: ["sim", "--set", "descent.pid.kp=[1,"], ["--set", "descent.pid.kp"]),
     "--set NaN": (lambda t: ["sim", "--set", "descent.pid.kp=.nan"], ["--set", "descent.pid.kp", "finite"]),
@@ -154,11 +156,11 @@ CASES = {
                                 ["--camera", "none.mp4"]),
     "run: bad device index": (lambda t: ["run", "--mission", REPO / "missions" / "demo.yaml", VIDEO, "97"], ["--camera", "97"]),
     "run: missing pattern model": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text(
-        pad=f"  type: pattern\n  pattern: {{model: {t / 'none.onnx'}}}\n")), VIDEO, "97"], ["none.onnx", "not found"]),
+        pad=f"  type: pattern\n  pattern: {{model: {t / 'none.onnx'}}}\n")), VIDEO, "97"], ["m.yaml", "pad.pattern.model", "none.onnx", "not found"]),
     "run: pad model as the obstacle model": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text(
-        f"safety: {{obstacles: {{model: {PATTERN_MODEL}, format: yolox}}}}\n")), VIDEO, "97"], ["pattern-ayolox.onnx", "another role"]),
+        f"safety: {{obstacles: {{model: {PATTERN_MODEL}, format: yolox}}}}\n")), VIDEO, "97"], ["m.yaml", "safety.obstacles.model", "pattern-ayolox.onnx", "another role"]),
     "run: non-UTF-8 label file": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text(
-        "safety: {obstacles: {labels: %s}}\n" % write(t, "labels.txt", NOT_UTF8_LABELS))), VIDEO, "97"], ["labels.txt", "UTF-8"]),
+        "safety: {obstacles: {labels: %s}}\n" % write(t, "labels.txt", NOT_UTF8_LABELS))), VIDEO, "97"], ["m.yaml", "safety.obstacles.labels", "labels.txt", "UTF-8"]),
     "run: traffic without a URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text("safety: {traffic: {enabled: true}}\n")),
                                               "--connect", "udpin://127.0.0.1:{port}", VIDEO, "97"], ["m.yaml", "safety.traffic.url"]),
     "run: landing_target without a URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text("control: landing_target\n")),
