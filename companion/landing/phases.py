@@ -183,7 +183,7 @@ class LandingStateMachine:
             Phase.LINK_LOST: self.run_state_link_lost,
         }
         self.link_lost_from: Phase | None = None
-        self.landing: dict = {}
+        self.landing_estimate: dict = {}  # estimate_landing() at touchdown
 
     # ------------------------------------------------------------------ helpers
 
@@ -327,7 +327,7 @@ class LandingStateMachine:
         self._enter(Phase.TOUCHDOWN, reason)
         return True
 
-    def landing_estimate(self) -> dict:
+    def estimate_landing(self) -> dict:
         """The touchdown point against the pad as the companion knows it: its pad estimate (vision,
         or the surveyed position without one) against its own position estimate, never the truth;
         with the reasons, if any, not to trust it (a GPS that wandered moves both)."""
@@ -352,9 +352,8 @@ class LandingStateMachine:
         return {"error_m": round(off, 4), "basis": "the companion's pad estimate against its position estimate (not the truth)",
                 "trusted": not doubts, "doubts": doubts}
 
-    def where_it_came_down(self) -> str:
-        le = self.landing_estimate()
-        self.landing = le
+    @staticmethod
+    def where_it_came_down(le: dict) -> str:
         if le["error_m"] is None:
             return "position against the pad unknown"
         what = "from the pad centre by the companion's estimate" if le["doubts"] != ["the pad was never seen"] \
@@ -389,7 +388,8 @@ class LandingStateMachine:
         return heartbeat and t.armed_t > t0 and landed
 
     async def switch_to_landed(self, reason: str) -> bool:
-        self._enter(Phase.LANDED, f"{reason}; {self.where_it_came_down()}")
+        self.landing_estimate = self.estimate_landing()
+        self._enter(Phase.LANDED, f"{reason}; {self.where_it_came_down(self.landing_estimate)}")
         await self.link.send(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(self.link.telemetry.yaw)))
         loss = self.link.control_loss
         if loss is not None and not loss.failsafe:
@@ -756,4 +756,4 @@ class LandingStateMachine:
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
                              self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
                              summary() if summary is not None else {}, dict(getattr(self.pipeline, "counters", {})),
-                             self.landing)
+                             self.landing_estimate)
