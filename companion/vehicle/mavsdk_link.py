@@ -12,6 +12,7 @@ import asyncio
 import json
 import logging
 import math
+import re
 import time
 from dataclasses import dataclass, field
 
@@ -41,6 +42,8 @@ STATUSTEXT_MAX_CHARS = 50
 FAILSAFE_MODES = {"HOLD", "LAND"}
 FAILSAFE_STATES = {5, 6}  # MAV_STATE_CRITICAL, MAV_STATE_EMERGENCY
 FAILSAFE_TEXT_WINDOW_S = 3.0
+FAILSAFE_STATUS_SKEW_S = 0.5  # a heartbeat this much older than the mode change still carries its status
+FAILSAFE_TEXT = re.compile(r"failsafe(?!.*\b(deactivated|cleared|off)\b)", re.IGNORECASE)
 OUTAGE_S = 0.5
 SEVERITY = {
     "info": StatusTextType.INFO, "notice": StatusTextType.NOTICE, "warning": StatusTextType.WARNING,
@@ -235,7 +238,7 @@ class MavsdkLink:
         loss, t = self.control_loss, self.telemetry
         if loss is None or loss.failsafe or loss.mode not in FAILSAFE_MODES or t.flight_mode != loss.mode:
             return
-        if t.system_status in FAILSAFE_STATES and t.heartbeat_t >= loss.t - 0.5:
+        if t.system_status in FAILSAFE_STATES and t.heartbeat_t >= loss.t - FAILSAFE_STATUS_SKEW_S:
             loss.failsafe, loss.why = True, "autopilot failsafe (its heartbeat reports a failsafe state)"
         elif now - self.failsafe_text_t < FAILSAFE_TEXT_WINDOW_S:
             loss.failsafe, loss.why = True, "autopilot failsafe (its STATUSTEXT says so)"
@@ -257,7 +260,7 @@ class MavsdkLink:
 
     def _on_status_text(self, st) -> None:
         text = getattr(st, "text", "")
-        if "failsafe" in text.lower():
+        if FAILSAFE_TEXT.search(text):
             self.failsafe_text_t = time.monotonic()
             log.warning("autopilot: %s", text)
             self._confirm_failsafe(self.failsafe_text_t)
