@@ -183,6 +183,7 @@ def sim(ctx: click.Context, mission_path: str, scenario_name: str, as_json: bool
     scenario, scenario_path = load_scenario(scenario_name)
     loaded = load_mission(mission_path, overrides, override_source="--set",
                           scenario=(scenario_path, scenario.mission_overrides))
+    _check_simulation_files(loaded, scenario, scenario_path)
     out = sys.stderr if as_json else sys.stdout
     click.echo(f"mission {loaded.mission.name} ({mission_path}), scenario {scenario.name}: {scenario.description}", file=out)
     from pathlib import Path
@@ -287,6 +288,22 @@ def observe(ctx: click.Context, config_path: str, overrides: tuple[str, ...], du
     except CompanionError as exc:
         _fail(exc)
     click.echo(f"{node.frames_processed} frames, {len(node.reports)} reports sent")
+
+
+def _check_simulation_files(loaded, scenario, scenario_path) -> None:
+    """The files a simulation will read besides the mission (the scenario's true camera, its
+    ground node's configuration, the mission's models), loaded once before anything starts."""
+    from .config import load_camera, load_observer
+    from .daemon import make_obstacle_detector, make_pad_detector
+
+    base = scenario_path.parent
+    if scenario.camera.config is not None:
+        load_camera((base / scenario.camera.config).resolve())
+    if scenario.ground_node is not None:
+        load_observer((base / scenario.ground_node.config).resolve(), need_model=scenario.ground_node.detector == "model")
+    make_pad_detector(loaded)
+    if loaded.mission.safety.obstacles.source != "ground_truth":
+        make_obstacle_detector(loaded)
 
 
 def _frame_source(camera_spec: str, loaded, connect_url: str, render_url: str | None, render_scenario: str | None):

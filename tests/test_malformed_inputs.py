@@ -149,6 +149,8 @@ CASES = {
     "scenario with a negative seed": (lambda t: ["sim", "--scenario", scenario(t, "seed: -1\n")], ["sc.yaml", "seed"]),
     "scenario pilot.while_mode misspelt": (lambda t: ["sim", "--scenario", scenario(t, "pilot: [{while_mode: OFFBORD}]\n")],
                                            ["sc.yaml", "pilot.0.while_mode", "OFFBORD"]),
+    "scenario's true camera file missing": (lambda t: ["sim", "--scenario", scenario(t, "camera: {config: nowhere.yaml}\n")],
+                                            ["nowhere.yaml", "not found"]),
     "scenario's bad override": (lambda t: ["sim", "--scenario", scenario(t, "mission_overrides: [approach.altitude_m=-3]\n")],
                                 ["sc.yaml", "approach.altitude_m", "-3"]),
     # --- companion run: models, URLs, the camera (nothing may reach the vehicle)
