@@ -259,7 +259,6 @@ def observe(ctx: click.Context, config_path: str, overrides: tuple[str, ...], du
         return
     from .observer.node import ObserverNode
     from .sensors.frames import VideoCaptureSource
-
     from .vehicle.landing_target import url_problem
 
     node_cfg = load_observer(config_path, overrides)
