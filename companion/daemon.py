@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from pathlib import Path
@@ -10,7 +11,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .config import LoadedMission
-from .errors import ConfigError
+from .errors import ConfigError, ModelFileError
 from .estimation.ground import GroundProjector
 from .landing.autopilot_landing import AutopilotLandingMachine
 from .landing.phases import LandingResult, LandingStateMachine, Phase
@@ -24,7 +25,7 @@ from .safety.occlusion import PadSurfaceCheck
 from .safety.traffic import TrafficWatch
 from .sensors.frames import FrameSource
 from .vehicle.adsb import TrafficListener
-from .vehicle.landing_target import pymavlink_url
+from .vehicle.landing_target import pymavlink_url, url_problem
 
 OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
 
@@ -45,8 +46,9 @@ def make_pad_detector(loaded: LoadedMission):
         cfg = pad.pattern
         model = (loaded.path.parent / cfg.model).resolve() if cfg.model else DEFAULT_PATTERN_MODEL
         threads = min(cfg.threads, len(os.sched_getaffinity(0)))
-        return PatternPadDetector(pad_geometry(loaded), camera, model, cfg.score_threshold, cfg.acquisition_input_size,
-                                  cfg.tracking_input_size, threads, cfg.tracking_window_px)
+        with model_named_by(loaded, "pad.pattern.model", model):
+            return PatternPadDetector(pad_geometry(loaded), camera, model, cfg.score_threshold,
+                                      cfg.acquisition_input_size, cfg.tracking_input_size, threads, cfg.tracking_window_px)
     raise ValueError(f"unknown pad type {pad.type!r}")
 
 
@@ -63,23 +65,57 @@ def make_obstacle_detector(loaded: LoadedMission):
     base = loaded.path.parent
     model = (base / cfg.model).resolve() if cfg.model else DEFAULT_OBSTACLE_MODEL
     labels_path = (base / cfg.labels).resolve() if cfg.labels else DEFAULT_OBSTACLE_LABELS
-    labels = load_labels(Path(labels_path))
+    with model_named_by(loaded, "safety.obstacles.labels", labels_path):
+        labels = load_labels(Path(labels_path))
     for field in ("classes", "print_lookalikes"):
         unknown = [c for c in getattr(cfg, field) if c not in labels]
         if unknown:
             raise ConfigError(loaded.path, f"safety.obstacles.{field}", unknown[0],
                               f"not a class of the model (labels in {labels_path})")
     threads = min(cfg.threads, len(os.sched_getaffinity(0)))
-    return OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=set(cfg.classes),
-                        input_size=cfg.input_size)
+    with model_named_by(loaded, "safety.obstacles.model", model):
+        return OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=set(cfg.classes),
+                            input_size=cfg.input_size)
+
+
+@contextlib.contextmanager
+def model_named_by(loaded: LoadedMission, field: str, path: Path):
+    """A model or label file that cannot be used, reported as the mission field that named it."""
+    try:
+        yield
+    except ModelFileError as exc:
+        raise ConfigError(loaded.path, field, str(path), str(exc).removeprefix(f"{path}: ")) from None
+
+
+def check_side_connections(loaded: LoadedMission, connect_url: str) -> None:
+    """Every second connection the mission will open (traffic, LANDING_TARGET, ground-station
+    commands), given or derivable from the MAVSDK URL, and well formed: before connecting."""
+    m = loaded.mission
+    wanted = []
+    if m.safety.enabled and m.safety.traffic.enabled:
+        wanted.append(("safety.traffic.url", m.safety.traffic.url))
+    if m.control == "landing_target":
+        wanted.append(("landing_target.url", m.landing_target.url))
+    if m.trigger.when == "command":
+        wanted.append(("trigger.command_url", m.trigger.command_url))
+    for field, url in wanted:
+        if url is None:
+            if pymavlink_url(connect_url) is None:
+                raise ConfigError(loaded.path, field, None, "needed unless --connect is a udpout:// URL", has_value=False)
+            continue
+        problem = url_problem(url, "pymavlink")
+        if problem:
+            raise ConfigError(loaded.path, field, url, problem)
 
 
 async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: SafetyChecker | None = None,
-                      on_transition=None, recorder=None, stop_requested=None, obstacle_detector=None) -> LandingResult:
+                      on_transition=None, recorder=None, stop_requested=None, obstacle_detector=None,
+                      pad_detector=None) -> LandingResult:
     """Run one landing on a connected link; returns when the landing has ended, one way or another.
 
     safety: a checker to use instead of the mission's own (tests); obstacle_detector: one to use
-    instead of the mission's model (the simulator's ground truth)."""
+    instead of the mission's model (the simulator's ground truth); pad_detector: one made (and
+    its model checked) before connecting."""
     m = loaded.mission
     camera = CameraModel.from_config(loaded.camera)
     monitor = None
@@ -92,7 +128,7 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
                                    detector is not None, traffic and TrafficWatch(m.safety.traffic, traffic, lambda: own_fix(link)),
                                    lambda: getattr(machine, "pad_expected_ned", None))
         safety = monitor
-    pipeline = PerceptionPipeline(frames, make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
+    pipeline = PerceptionPipeline(frames, pad_detector or make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
                                   m.estimation, camera, link.rangefinder, recorder,
                                   PadSurfaceCheck(pad_geometry(loaded), camera) if monitor else None, monitor)
     watchers = []

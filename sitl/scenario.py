@@ -13,7 +13,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from companion.config import NonNegFloat, PositiveFloat, Strict, _read_yaml, parse_model
+from companion.config import NonNegFloat, PositiveFloat, SafeName, Strict, parse_model, read_yaml_file
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -93,12 +93,19 @@ class Rangefinder(Strict):
     noise_m: NonNegFloat = 0.02
 
 
+# The fake autopilot's PX4 modes (sitl/autopilot.py PX4_MODES).
+AutopilotMode = Literal["MANUAL", "ALTCTL", "POSCTL", "READY", "TAKEOFF", "HOLD", "MISSION", "RTL", "LAND",
+                        "PRECLAND", "ACRO", "OFFBOARD", "STABILIZED"]
+
+
 class PilotAction(Strict):
     # The pilot switches mode once, when the vehicle is in while_mode and (if given) its true
-    # height has dropped below below_height_m and (if given) after_s have passed since the start.
+    # height has dropped below below_height_m and (if given) after_s have passed since the start
+    # and (if during_link_drop) while a scripted link outage is on (the pilot's RC still reaches it).
     below_height_m: PositiveFloat | None = None
     after_s: NonNegFloat | None = None
-    while_mode: str = "OFFBOARD"
+    during_link_drop: bool = False
+    while_mode: AutopilotMode = "OFFBOARD"
     set_mode: Literal["POSCTL", "ALTCTL", "HOLD", "LAND", "RTL"] = "POSCTL"
 
 
@@ -232,9 +239,9 @@ class Airframe(Strict):
 
 
 class Scenario(Strict):
-    name: str
+    name: SafeName  # names the flight-record folder
     description: str = ""
-    seed: int = 1
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 1  # numpy's seeds are non-negative
     time_limit_s: PositiveFloat = 120.0
     home: Home = Home()
     start: Start = Start()
@@ -265,4 +272,4 @@ def scenario_path(name_or_path: str) -> Path:
 
 def load_scenario(name_or_path: str) -> tuple[Scenario, Path]:
     path = scenario_path(name_or_path)
-    return parse_model(Scenario, _read_yaml(path), path), path
+    return parse_model(Scenario, read_yaml_file(path), path), path
