@@ -268,15 +268,15 @@ def format_drone_table(rows: list[DroneRow], frame_size: tuple[int, int], input_
                        score: float = OPERATING_SCORE) -> str:
     """Seed 002 Table 3's layout: model, Para (M), GFLOPs, P, R, F1, mAP50, mAP50:95 (%), then
     this CPU's latency per frame and FPS (the paper's FPS is its RK3588S NPU's)."""
-    head = (f"{'model':<22} {'Para (M)':>8} {'GFLOPs':>7} {'P (%)':>6} {'R (%)':>6} {'F1 (%)':>6} {'mAP50':>6}"
+    head = (f"{'model':<22} {'Para (M)':>8} {'GFLOPs':>9} {'P (%)':>6} {'R (%)':>6} {'F1 (%)':>6} {'mAP50':>6}"
             f" {'mAP50:95':>8} {'ms/frame':>8} {'FPS':>5} {'size':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         params = f"{r.parameters / 1e6:.3f}" if r.parameters else "?"
-        gflops = f"{r.gflops:.2f}" if r.gflops else "?"
-        lines.append(f"{r.name:<22} {params:>8} {gflops:>7} {100 * r.precision:6.1f} {100 * r.recall:6.1f} {100 * r.f1:6.2f}"
+        gflops = f"{r.gflops:.2f}@{r.gflops_input}" if r.gflops else "?"
+        lines.append(f"{r.name:<22} {params:>8} {gflops:>9} {100 * r.precision:6.1f} {100 * r.recall:6.1f} {100 * r.f1:6.2f}"
                      f" {100 * r.map50:6.1f} {100 * r.map:8.1f} {r.latency_ms:8.1f} {r.fps:5.1f} {r.size_kb:5.0f}kB")
-    lines.append(f"GFLOPs at a {input_size}x{input_size} input (the float network; the INT8 model runs the same graph "
+    lines.append(f"GFLOPs at the square input after the @ (the float network; the INT8 model runs the same graph "
                  f"in 8 bits); P, R, F1 at score >= {score}, IoU {MATCH_IOU}; mAP from pycocotools; latency: "
                  f"median per {frame_size[0]}x{frame_size[1]} frame letterboxed to {input_size}, onnxruntime CPU, "
                  f"{threads} threads, this machine")

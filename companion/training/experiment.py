@@ -141,19 +141,23 @@ DRONE_INPUT = 1280  # the synthetic test frames' (1280x960) native scale
 DRONE_REAL_DATA = REPO / "datasets" / "drone-real-train"
 
 
-def _drone(variant: str) -> tuple[Experiment, Experiment]:
-    """The variant's two stages: 8 epochs from random weights, then 3 at a lower rate from those,
-    with the real frames once per epoch (more of each window of sky per step)."""
+def _drone(variant: str) -> tuple[Experiment, ...]:
+    """The variant's three stages: 8 epochs from random weights; 3 at a lower rate from those,
+    with the real frames once per epoch (more of each window of sky per step); 2 more on 8,000
+    synthetic skies of another seed (more skies rather than more passes over the same ones)."""
     out = DRONE_MODEL_DIR / f"drone-{variant}.onnx"
+    data = REPO / "data" / "drone_train"
     base = Experiment(f"drone-{variant}-base", attention=False, task="drone", classes=("drone",), variant=variant,
                       widths=(8, 16, 24, 40, 64), neck_width=24, flops_size=640, label_min_px=4.0,
                       ignore_min_px=2.0, mosaic_scale=1.0, scale_range=(0.75, 1.33), epochs=8, batch_size=32,
                       no_mosaic_last_epochs=2, learning_rate=4e-3, train_images=6000, train_seed=11, seed=0,
-                      data_dir=REPO / "data" / "drone_train", real_data=DRONE_REAL_DATA, real_repeat=2,
-                      output=REPO / "data" / "drone_train" / f"drone-{variant}-base.onnx")
-    return base, replace(base, name=f"drone-{variant}", init_from=base.name, epochs=3, learning_rate=1e-3,
-                         warmup_epochs=0.05, no_mosaic_last_epochs=1, real_repeat=1, output=out,
-                         quantized=out.with_name(f"drone-{variant}-int8.onnx"))
+                      data_dir=data, real_data=DRONE_REAL_DATA, real_repeat=2,
+                      output=data / f"drone-{variant}-base.onnx")
+    mixed = replace(base, name=f"drone-{variant}-mixed", init_from=base.name, epochs=3, learning_rate=1e-3,
+                    warmup_epochs=0.05, no_mosaic_last_epochs=1, real_repeat=1, output=data / f"drone-{variant}-mixed.onnx")
+    return base, mixed, replace(mixed, name=f"drone-{variant}", init_from=mixed.name, epochs=2, learning_rate=5e-4,
+                                train_images=8000, train_seed=13, data_dir=REPO / "data" / "drone_train_seed13",
+                                output=out, quantized=out.with_name(f"drone-{variant}-int8.onnx"))
 
 
 EXPERIMENTS.update({e.name: e for v in ("silu", "relu", "ghost") for e in _drone(v)})
