@@ -15,8 +15,8 @@ drone_width_m: 0.56         # rotor tip to rotor tip of the drones flying here
 detector:
   model: ../models/drone/drone-ghost.onnx
   format: yolox
-  input_size: 1280
-  score_threshold: 0.4
+  input_size: 640
+  score_threshold: 0.5
   rate_hz: 10
 tracking:
   confirm_detections: 3
