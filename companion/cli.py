@@ -860,7 +860,7 @@ def _evaluate_drone_models(models, test_dir, threads, score, input_size=None):
 
 def _evaluate_drone_real(named, input_size, threads):
     """The real validation split and its drone-free copy: each model at the observer's operating
-    score, the first (the shipped one) also at the scores around it."""
+    score, the shipped one (else the first) also at the scores around it."""
     from .config import DroneDetectorConfig
     from .training import experiment as E
     from .training.drone_real import ensure_split
@@ -870,8 +870,9 @@ def _evaluate_drone_real(named, input_size, threads):
     operating = DroneDetectorConfig()
     size = input_size or operating.input_size
     rows = []
-    for k, (n, p) in enumerate(named):
-        scores = REAL_SCORE_SWEEP if k == 0 else (operating.score_threshold,)
+    swept = next((n for n, _ in named if n == E.DRONE_SHIPPED), named[0][0])  # the shipped model, else the first
+    for n, p in named:
+        scores = REAL_SCORE_SWEEP if n == swept else (operating.score_threshold,)
         rows += evaluate_drone_real(n, p, split.val, split.empty, size, tuple({*scores, operating.score_threshold}), threads)
     click.echo(f"\nreal frames: {split.val} ({split.val_groups} of {split.groups} groups of "
                f"{E.DRONE_REAL_DATA.relative_to(E.REPO)}); the observer's operating point: input {operating.input_size}, "

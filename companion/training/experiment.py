@@ -162,6 +162,7 @@ def _drone(variant: str) -> tuple[Experiment, ...]:
 
 EXPERIMENTS.update({e.name: e for v in ("silu", "relu", "ghost") for e in _drone(v)})
 DRONE_EXPERIMENTS = ("drone-silu", "drone-relu", "drone-ghost")
+DRONE_SHIPPED = "drone-ghost"  # the observer's default model
 
 # Stages that other experiments start from: trained on the way, not shipped or evaluated by default.
 STAGES = {e.init_from for e in EXPERIMENTS.values() if e.init_from}
