@@ -20,6 +20,7 @@ from .control.centering import CenteringController
 from .daemon import make_pad_detector
 from .estimation.target import TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import Pose
+from .perception.tiling import TiledDetector
 from .geometry import camera_rotation_in_body, rot_ned_from_body
 
 
@@ -95,6 +96,13 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
         obstacle = _obstacle_detector(loaded, threads)
         stage(f"obstacle detector ({obstacle.input_size} px input, {threads} thr)", lambda v: obstacle.detect(v[0]),
               views[: max(5, frames // 4)])
+        # The tiled path's cost is shown whether or not the mission turns it on: it decides the rate.
+        tiles_cfg = loaded.mission.safety.obstacles.tiles
+        tiled = obstacle if isinstance(obstacle, TiledDetector) else TiledDetector(obstacle, tiles_cfg.overlap_px,
+                                                                                   tiles_cfg.whole_frame)
+        h, w = views[0][0].shape[:2]
+        stage(f"obstacle detector tiled, {w}x{h} ({len(tiled.tiles(w, h))} tiles of {tiled.input_size} px"
+              f"{' + whole frame' if tiled.whole_frame else ''})", lambda v: tiled.detect(v[0]), views[: max(3, frames // 8)])
         results.extend(_safety_stages(loaded, obstacle, max(8, frames // 2), repeats))
     except Exception as exc:  # the model is optional for the landing itself
         results.append(StageTiming(f"obstacle detector: unavailable ({exc})", math.nan, math.nan, math.nan, math.nan))

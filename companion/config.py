@@ -331,6 +331,27 @@ DEFAULT_OBSTACLE_CLASSES = ("person", "bicycle", "car", "motorcycle", "bus", "tr
                             "sheep", "cow", "backpack", "suitcase", "chair", "bench", "umbrella", "sports ball")
 
 
+# VisDrone-DET's ten labels, as exported by detectors trained on it, renamed to the safety classes.
+VISDRONE_LABEL_MAP = {"pedestrian": "person", "people": "person", "bicycle": "bicycle", "car": "car", "van": "car",
+                      "truck": "truck", "tricycle": "motorcycle", "awning-tricycle": "motorcycle", "bus": "bus",
+                      "motor": "motorcycle"}
+LABEL_MAPS = {"visdrone": VISDRONE_LABEL_MAP}
+
+
+class TilingConfig(Strict):
+    """Full-resolution inference for small objects: the frame cut into tiles of the network's input."""
+
+    enabled: bool = False
+    """Detect on overlapping tiles of `input_size` pixels cut from the full frame (native scale: a
+    person 23 px wide stays 23 px), instead of on the whole frame shrunk to `input_size`. Costs
+    one network pass per tile (15 for a 1280x720 frame at 320 px): lower `rate_hz` to match
+    (`companion bench` prints the cost)."""
+    overlap_px: Annotated[int, Field(ge=0, le=512)] = 48
+    """Tiles overlap by at least this much, so that an object up to this size is whole in one tile."""
+    whole_frame: bool = True
+    """Also detect once on the whole frame letterboxed to `input_size`, for objects larger than a tile."""
+
+
 class ObstacleDetectorConfig(Strict):
     source: Literal["model", "none", "ground_truth"] = "model"
     """model: an ONNX detector (the shipped NanoDet-m, COCO, unless `model` names another); none: no
@@ -345,8 +366,13 @@ class ObstacleDetectorConfig(Strict):
     ([1, N, 5+C]), yolox ([1, N, 5+C], raw grid outputs)."""
     input_size: Annotated[int, Field(ge=64, le=1280, multiple_of=32)] = 320
     """Network input side, pixels (a multiple of 32 for a model with a free input size)."""
+    label_map: Literal["visdrone"] | dict[str, str] = {}
+    """The model's labels renamed before `classes` applies, e.g. {pedestrian: person, van: car}, or
+    `visdrone` for a model trained on VisDrone-DET (pedestrian, people -> person; van -> car;
+    motor, tricycle, awning-tricycle -> motorcycle; bicycle, car, truck, bus kept). Labels not
+    named keep their own name. The names appear in the safety hold's STATUSTEXT."""
     classes: tuple[str, ...] = DEFAULT_OBSTACLE_CLASSES
-    """Detected classes that count as obstacles (names from the label file)."""
+    """Detected classes that count as obstacles (names from the label file, after `label_map`)."""
     print_lookalikes: tuple[str, ...] = ("sports ball",)
     """Classes the pad's own print is taken for (COCO models see the pattern pad's rings as balls):
     such a detection whose box is a printed feature the pad detector found in view (an ArUco
@@ -358,6 +384,11 @@ class ObstacleDetectorConfig(Strict):
     """Frames per second given to the detector (it runs beside the pad detector, on the newest frame)."""
     threads: Annotated[int, Field(ge=1, le=16)] = 2
     """onnxruntime intra-op threads (capped at the cores this process may use)."""
+    tiles: TilingConfig = TilingConfig()
+    """Tiled, full-resolution inference (off by default)."""
+
+    def label_mapping(self) -> dict[str, str]:
+        return dict(LABEL_MAPS[self.label_map]) if isinstance(self.label_map, str) else dict(self.label_map)
 
 
 

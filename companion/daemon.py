@@ -18,6 +18,7 @@ from .landing.phases import LandingResult, LandingStateMachine, Phase
 from .pads import pad_geometry_of
 from .perception.aruco_pad import ArucoPadDetector
 from .perception.onnx_models import DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector, load_labels
+from .perception.tiling import TiledDetector
 from .pipeline import ObstaclePerception, PerceptionPipeline
 from .safety.checker import AlwaysClear, SafetyChecker
 from .safety.monitor import PadSafetyMonitor
@@ -66,16 +67,37 @@ def make_obstacle_detector(loaded: LoadedMission):
     model = (base / cfg.model).resolve() if cfg.model else DEFAULT_OBSTACLE_MODEL
     labels_path = (base / cfg.labels).resolve() if cfg.labels else DEFAULT_OBSTACLE_LABELS
     with model_named_by(loaded, "safety.obstacles.labels", labels_path):
-        labels = load_labels(Path(labels_path))
+        model_labels = load_labels(Path(labels_path))
+    mapping = cfg.label_mapping()
+    if isinstance(cfg.label_map, dict):  # a preset may name labels that one export or another leaves out
+        unknown = [k for k in mapping if k not in model_labels]
+        if unknown:
+            raise ConfigError(loaded.path, "safety.obstacles.label_map", unknown[0],
+                              f"not a label of the model (labels in {labels_path})")
+    labels = [mapping.get(name, name) for name in model_labels]
+    after = ", after safety.obstacles.label_map" if mapping else ""
     for field in ("classes", "print_lookalikes"):
         unknown = [c for c in getattr(cfg, field) if c not in labels]
-        if unknown:
+        # Left at their defaults (COCO's names), they apply to another model where its labels match.
+        if unknown and field in cfg.model_fields_set:
             raise ConfigError(loaded.path, f"safety.obstacles.{field}", unknown[0],
-                              f"not a class of the model (labels in {labels_path})")
+                              f"not a class of the model (labels in {labels_path}{after})")
+    wanted = {c for c in cfg.classes if c in labels}
+    if "classes" not in cfg.model_fields_set and "person" not in labels:
+        # Default classes on another model: its people would pass unseen (VisDrone calls them pedestrian).
+        raise ConfigError(loaded.path, "safety.obstacles.label_map", str(cfg.label_map or "{}"),
+                          f"the model has no 'person' label (labels in {labels_path}{after}): map its people to "
+                          f"it (label_map: visdrone, or {{its_label: person}}), or name safety.obstacles.classes")
     threads = min(cfg.threads, len(os.sched_getaffinity(0)))
     with model_named_by(loaded, "safety.obstacles.model", model):
-        return OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=set(cfg.classes),
-                            input_size=cfg.input_size)
+        detector = OnnxDetector(model, labels, cfg.format, threads, cfg.score_threshold, wanted=wanted,
+                                input_size=cfg.input_size)
+    if not cfg.tiles.enabled:
+        return detector
+    if cfg.tiles.overlap_px >= detector.input_size // 2:
+        raise ConfigError(loaded.path, "safety.obstacles.tiles.overlap_px", str(cfg.tiles.overlap_px),
+                          f"must be under half the tile, the model's {detector.input_size} px input")
+    return TiledDetector(detector, cfg.tiles.overlap_px, cfg.tiles.whole_frame)
 
 
 @contextlib.contextmanager
