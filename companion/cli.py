@@ -26,6 +26,11 @@ from .errors import CompanionError, ConfigError
 
 log = logging.getLogger("companion")
 
+# The optional packages (pyproject.toml's extras) and the extra that brings each: the drone's
+# base install runs `companion run` without them.
+EXTRA_OF_MODULE = {"skimage": "sim", "matplotlib": "sim", "PIL": "sim", "tqdm": "sim", "pycocotools": "eval",
+                   "torch": "train", "onnx": "train"}
+
 
 def _setup_logging(level: str, stream=sys.stderr) -> None:
     logging.basicConfig(level=getattr(logging, level.upper()), stream=stream,
@@ -81,6 +86,13 @@ class OneLineErrors(click.Group):
             if debug:
                 log.exception("error")
             _fail(exc)
+        except ModuleNotFoundError as exc:  # a verb of an extra the base install leaves out
+            if debug:
+                log.exception("missing package")
+            extra = EXTRA_OF_MODULE.get((exc.name or "").split(".")[0])
+            hint = f": pip install 'companion[{extra}]'" if extra else ""
+            click.echo(f"error: this needs the Python package {exc.name!r}, not installed{hint}", err=True)
+            sys.exit(1)
         except OSError as exc:  # an --out or --record-dir that cannot be written, a name too long
             if debug:
                 log.exception("error")

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 from pathlib import Path
@@ -86,7 +87,17 @@ class FlightRecorder:
         (self.folder / "summary.json").write_text(json.dumps(summary, indent=2, default=str))
         if truth is not None:
             (self.folder / "truth.json").write_text(json.dumps(truth, default=float))
-        write_report(self.folder)
+        if can_plot():
+            write_report(self.folder)
+        else:  # the drone's base install has no matplotlib: `companion report FOLDER` draws it elsewhere
+            logging.getLogger(__name__).info("no matplotlib here: report.png not drawn (companion report %s)", self.folder)
+
+
+def can_plot() -> bool:
+    """Whether matplotlib is installed (the `sim` and `eval` extras; not the drone's base install)."""
+    import importlib.util
+
+    return importlib.util.find_spec("matplotlib") is not None
 
 
 # What each kind of log line must hold for the report: key -> how many numbers (0: any JSON value).
