@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from . import assets
 from .errors import ConfigError
 from .files import MAX_CONFIG_BYTES, checked_file, read_text
 
@@ -723,8 +724,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str], path, blame: dic
 def load_mission(path: str | Path, overrides: list[str] | tuple[str, ...] = (), *, override_source=None,
                  scenario: tuple[Path, tuple[str, ...]] | None = None) -> LoadedMission:
     """overrides: `section.field=value` settings, blamed on override_source (default: the mission
-    file) in errors; scenario: (scenario file, its mission_overrides), applied first."""
-    path = Path(path)
+    file) in errors; scenario: (scenario file, its mission_overrides), applied first.
+    A relative path that does not exist here may name a shipped mission (`missions/demo.yaml`)."""
+    path = assets.locate(path)
     data, blame = read_yaml_file(path), {}
     if scenario is not None:
         apply_overrides(data, list(scenario[1]), scenario[0], blame)
@@ -842,8 +844,9 @@ class LoadedObserver(BaseModel):
 
 
 def load_observer(path: str | Path, overrides: list[str] | tuple[str, ...] = (), need_model: bool = True) -> LoadedObserver:
-    """need_model: False where another detector is supplied (the simulator's ground truth)."""
-    path = Path(path)
+    """need_model: False where another detector is supplied (the simulator's ground truth).
+    A relative path that does not exist here may name a shipped file (`config/observer_sim.yaml`)."""
+    path = assets.locate(path)
     blame: dict[str, Any] = {}
     cfg = parse_model(ObserverConfig, apply_overrides(read_yaml_file(path), list(overrides), "--set", blame), path, blame)
     camera = load_camera(_referenced(path, "camera", cfg.camera))

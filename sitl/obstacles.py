@@ -9,10 +9,11 @@ for the ground-truth detector, projects their footprints into the image.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import cv2
 import numpy as np
+
+from companion.assets import sample_photo
 
 from .scenario import SimDetector, SimObstacle
 
@@ -157,13 +158,7 @@ def footprint_corners(centre_ne, heading: float, size: tuple[float, float]) -> n
 
 
 def _photo(name: str) -> np.ndarray:
-    import skimage  # the sample photographs ship inside scikit-image
-
-    path = Path(skimage.__file__).parent / "data" / f"{name}.png"
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FileNotFoundError(f"{path}: scikit-image's sample photograph is missing")
-    return img
+    return sample_photo(name)  # one of scikit-image's sample photographs, BGR
 
 
 def _car(length_px: int, width_px: int, rng: np.random.Generator) -> np.ndarray:

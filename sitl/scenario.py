@@ -13,9 +13,10 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
+from companion import assets
 from companion.config import NonNegFloat, PositiveFloat, SafeName, Strict, parse_model, read_yaml_file
 
-SCENARIO_DIR = Path(__file__).parent / "scenarios"
+SCENARIO_DIR = assets.scenarios()
 
 
 class Home(Strict):

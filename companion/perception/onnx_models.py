@@ -12,6 +12,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
+from .. import assets
 from ..errors import ModelFileError
 from ..files import MAX_LABEL_BYTES, MAX_MODEL_BYTES, checked_file, read_text
 
@@ -321,7 +322,7 @@ def _shapes_match(found: dict[str, tuple], expected: dict[str, tuple]) -> bool:
     return True
 
 
-MODEL_DIR = Path(__file__).resolve().parents[2] / "models" / "obstacle"
+MODEL_DIR = assets.models() / "obstacle"
 DEFAULT_OBSTACLE_MODEL = MODEL_DIR / "nanodet-m.onnx"
 DEFAULT_OBSTACLE_LABELS = MODEL_DIR / "coco_labels.txt"
 

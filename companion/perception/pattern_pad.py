@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from .. import assets
 from ..camera import CameraModel
 from ..pads import PatternPadGeometry
 from .onnx_models import OnnxDetector
@@ -27,7 +28,7 @@ from .pad import PadObservation, solve_level_pose, solve_planar_pose
 from .pattern_positioning import LEVELLED_TOLERANCE, TRIANGLE_TOLERANCE, Box, best_pad_box, choose_algorithm, find_triangle, level_boxes
 
 LABELS = ["pad", "marker"]
-REPO_MODELS = Path(__file__).resolve().parents[2] / "models" / "pad"
+REPO_MODELS = assets.models() / "pad"
 DEFAULT_PATTERN_MODEL = REPO_MODELS / "pattern-ayolox.onnx"
 # The tracking window: this many times the pad's box, at least tracking_window_px.
 WINDOW_BOX_FACTOR = 2.5

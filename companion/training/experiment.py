@@ -9,9 +9,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from .. import assets
+
 REPO = Path(__file__).resolve().parents[2]
-PAD_MODEL_DIR = REPO / "models" / "pad"
-DRONE_MODEL_DIR = REPO / "models" / "drone"
+PAD_MODEL_DIR = assets.models() / "pad"
+DRONE_MODEL_DIR = assets.models() / "drone"
 
 
 @dataclass(frozen=True)

@@ -22,6 +22,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from ..assets import sample_photo
 from ..pads import PatternPadGeometry
 
 CLASSES = ("pad", "marker")
@@ -74,13 +75,10 @@ class Label:
 
 @lru_cache(maxsize=None)
 def _photo(name: str) -> np.ndarray:
-    import skimage  # the sample photographs ship inside scikit-image's wheel
-
-    path = Path(skimage.__file__).parent / "data" / (f"{name}.jpg" if name in ("rocket", "hubble_deep_field") else f"{name}.png")
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise FileNotFoundError(f"{path}: background photograph missing from scikit-image")
-    return img
+    """A background from scikit-image's sample photographs (skimage.data), as 8-bit BGR. The
+    same pixels as the files read with OpenCV, except `horse`: skimage.data gives its silhouette
+    thresholded, without the file's anti-aliased edge."""
+    return sample_photo(name)
 
 
 def _procedural_ground(rng: np.random.Generator, size: int) -> np.ndarray:
