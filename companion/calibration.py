@@ -1,4 +1,4 @@
-"""Camera calibration (Zhang's method, seed 002 §3.3) from ChArUco or checkerboard views.
+"""Camera calibration (Zhang's method, the Ghost-YOLOv11n paper's §3.3) from ChArUco or checkerboard views.
 
 OpenCV 5: CharucoDetector.detectBoard -> CharucoBoard.matchImagePoints -> calibrateCamera.
 A calibration is refused (nothing written) when too few views show the board or when its RMS
@@ -20,7 +20,7 @@ from .errors import CompanionError
 MIN_VIEWS = 8
 MIN_CHARUCO_CORNERS = 8
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff"}
-# simple: k1, k2 only (seed 002 §3.3); standard: k1, k2, p1, p2, k3; full: the rational model.
+# simple: k1, k2 only (the Ghost-YOLOv11n paper's §3.3); standard: k1, k2, p1, p2, k3; full: the rational model.
 DISTORTION_FLAGS = {
     "simple": cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K3,
     "standard": 0,

@@ -688,7 +688,7 @@ def replay(source, mission_path, out_dir, no_obstacles):
 @click.option("--images", type=click.IntRange(1, 10**7), default=None, help="default: the experiment's count")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), default=None, help="default: the split's seed")
 def make_dataset(task, split, out_dir, images, seed):
-    """Render synthetic scenes with COCO labels: the pattern pad (copy-paste, seed 000 §3.1) or
+    """Render synthetic scenes with COCO labels: the pattern pad (copy-paste, the A-YOLOX paper's §3.1) or
     drones against the sky (320 px windows of the ground camera's frame; test: whole 1280x960 frames)."""
     import functools
     from pathlib import Path
@@ -751,8 +751,8 @@ def train(exp_name, epochs, threads, resume):
 
 @main.command("eval")
 @click.option("--task", type=click.Choice(["pattern", "drone"]), default="pattern", show_default=True,
-              help="pattern: the pad detectors (seed 000 Tables 4-5); drone: the ground observer's detector variants "
-                   "and their INT8 models (seed 002 Table 3)")
+              help="pattern: the pad detectors (the A-YOLOX paper's Tables 4-5); drone: the ground observer's "
+                   "detector variants and their INT8 models (the Ghost-YOLOv11n paper's Table 3)")
 @click.option("--model", "models", multiple=True, type=click.Path(dir_okay=False),
               help="ONNX model(s); default: the task's shipped models (pattern: A-YOLOX and its no-CBAM baseline)")
 @click.option("--test-dir", type=click.Path(file_okay=False), default=None, help="COCO test set; default: data/pattern_test "
@@ -828,7 +828,7 @@ def _require_files(paths) -> None:
 
 
 def _evaluate_drone_models(models, test_dir, threads, score, input_size=None):
-    """`companion eval --task drone`: seed 002 Table 3's layout, float variants and INT8 models."""
+    """`companion eval --task drone`: the layout of the Ghost-YOLOv11n paper's Table 3, float variants and INT8 models."""
     from pathlib import Path
 
     from .files import check_coco_annotations

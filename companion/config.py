@@ -149,8 +149,8 @@ class ArucoPadConfig(Strict):
     size_m: PositiveFloat = 1.2
     """Side of the square pad, metres (the printed sheet)."""
     markers: tuple[ArucoMarker, ...] = ()
-    """Empty: the default layout (four corner markers as in seed 001, plus a small centre marker that
-    keeps the pad in view for the last metre)."""
+    """Empty: the default layout (four corner markers as in the safety-aware landing paper, plus a
+    small centre marker that keeps the pad in view for the last metre)."""
 
     @model_validator(mode="after")
     def _check_markers(self):
@@ -191,8 +191,8 @@ class PatternPadConfig(Strict):
 
 class PadConfig(Strict):
     type: Literal["aruco", "pattern"] = "aruco"
-    """Pad type: aruco (seed 001's four-marker pad, plus a centre marker) or pattern (seed 000's
-    nested square-and-circle pattern, found by the learned detector)."""
+    """Pad type: aruco (the safety-aware landing paper's four-marker pad, plus a centre marker) or
+    pattern (the A-YOLOX paper's nested square-and-circle pattern, found by the learned detector)."""
     latitude_deg: Annotated[float, Field(ge=-90, le=90)]
     """Surveyed pad centre, WGS84 latitude."""
     longitude_deg: Annotated[float, Field(ge=-180, le=180)]
@@ -274,7 +274,7 @@ class GustRejectionConfig(Strict):
 
 class DescentConfig(Strict):
     pid: PidConfig = PidConfig()
-    """Gains of the horizontal centering PID (seed 000 Eq. 4)."""
+    """Gains of the horizontal centering PID (the A-YOLOX paper's Eq. 4)."""
     gust_rejection: GustRejectionConfig = GustRejectionConfig()
     """Disturbance observer on the autopilot's velocity loop, for the centering and the touchdown."""
     speed_gain_per_s: PositiveFloat = 0.25

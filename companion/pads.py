@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import ArucoMarker, ArucoPadConfig, PadConfig
 
-# Default layout, as fractions of the pad side: seed 001's four corner markers, and a small
+# Default layout, as fractions of the pad side: the safety-aware landing paper's four corner markers, and a small
 # centre marker so that one marker stays fully in view for the last metre of descent.
 CORNER_MARKER_FRACTION = 1.0 / 3.0
 EDGE_MARGIN_FRACTION = 1.0 / 24.0
@@ -83,9 +83,9 @@ class ArucoPadGeometry:
         return img
 
 
-# --------------------------------------------------------------------------- pattern pad (seed 000)
+# --------------------------------------------------------------------------- pattern pad (the A-YOLOX paper)
 #
-# Seed 000's pad: a large square-and-circle pattern with six small patterns of the same
+# The A-YOLOX paper's pad: a large square-and-circle pattern with six small patterns of the same
 # structure inside. Each pattern is a black square frame with a black ring inscribed; the small
 # ones carry a centre dot. Detector boxes are the boxes of the rings (circles: the same box at
 # any yaw). Three small patterns form an isosceles triangle: the apex is the landing point (the

@@ -147,7 +147,7 @@ class PerceptionPipeline:
             self.recorder.event("pad_surface", f"{surface.cells_covered}/{surface.cells_judged} cells covered", capture_t=stamp)
 
     def _track_box(self, obs: PadObservation) -> bool:
-        """Smooth the pad's image box (seed 002 tracker); False for a detection that jumps off it."""
+        """Smooth the pad's image box (the Ghost-YOLOv11n paper's tracker); False for a detection that jumps off it."""
         if self.pad_track is None or self.pad_track.label != str(obs.features_seen):
             # A new set of features is a new box definition (the box is min/max of their corners).
             self.pad_track = BoxTrack(obs.box_px, obs.timestamp, str(obs.features_seen))

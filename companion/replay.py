@@ -6,7 +6,7 @@ video's frame rate. Each frame goes through the mission's pad detector (pose, of
 the pad surface check (occlusion) and the obstacle detector; an obstacle box over the pad's box
 (grown by the safety margin) or a covered pad raises a hold alert, as the landing would (in the
 image: a replay has no vehicle pose to put things on the ground). Output: an annotated video
-(boxes, pad axes, offsets, obstacles, covered cells, alerts; seed 001's Fig. 11) and a CSV with
+(boxes, pad axes, offsets, obstacles, covered cells, alerts; the safety-aware landing paper's Fig. 11) and a CSV with
 one row per frame.
 """
 

@@ -1,4 +1,4 @@
-# Pattern-pad mission: seed 000's nested square-and-circle pad (1.0 m), found by the shipped
+# Pattern-pad mission: the A-YOLOX paper's nested square-and-circle pad (1.0 m), found by the shipped
 # A-YOLOX detector from 30 m, aligned on its triangle's heading, landed on the apex.
 name: pattern
 vehicle: ../config/vehicle_quad.yaml

@@ -1,6 +1,6 @@
 """The ground node alone: the fake autopilot's world (its vehicle and the scenario's intruders)
 seen by the simulated node, no landing. `companion observe --sim SCENARIO` prints the table of
-true vs measured heights (seed 002 Table 5's form) from it."""
+true vs measured heights (in the form of the Ghost-YOLOv11n paper's Table 5) from it."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The ground observer's drone detector (issue #5, part 4): the look of a multirotor and of the
-sky (companion/training/sky.py), the synthetic labels, the three network variants of seed 002
+sky (companion/training/sky.py), the synthetic labels, the three network variants of the Ghost-YOLOv11n paper
 Table 3, and the shipped ONNX models (float and INT8) on frames whose truth is known."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The shipped pattern-pad model (real onnxruntime) with seed 000's positioning, on rendered
+"""The shipped pattern-pad model (real onnxruntime) with the A-YOLOX paper's positioning, on rendered
 frames whose truth is known: the simulator's 1280x720 camera and the synthetic-data renderer."""
 
 import dataclasses

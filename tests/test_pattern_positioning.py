@@ -1,4 +1,4 @@
-"""Seed 000's positioning rules and the pattern pad's pose, on boxes projected from known poses
+"""The A-YOLOX paper's positioning rules and the pattern pad's pose, on boxes projected from known poses
 (the network's part is tested on rendered frames in test_pattern_detector.py)."""
 
 import math

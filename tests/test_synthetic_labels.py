@@ -1,4 +1,4 @@
-"""The synthetic data's labels follow what the rendering shows (seed 000 §3.1: labels come from
+"""The synthetic data's labels follow what the rendering shows (the A-YOLOX paper's §3.1: labels come from
 the rendering): a ring hidden under another pad is not asked for."""
 
 import numpy as np

@@ -1,4 +1,4 @@
-"""PID of seed 000 Eq. 4, u(k) = Kp e(k) + Ki sum(e) dt + Kd (e(k) - e(k-1)) / dt,
+"""PID of the A-YOLOX paper's Eq. 4, u(k) = Kp e(k) + Ki sum(e) dt + Kd (e(k) - e(k-1)) / dt,
 with the integral clamped (anti-windup), integration frozen while the output saturates, and
 the output limited."""
 

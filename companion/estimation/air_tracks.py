@@ -1,5 +1,5 @@
 """Tracks of aircraft seen by a ground node: a constant-velocity Kalman filter per drone over
-its 3D offset from the camera (seed 002 smooths its ranging with an EKF; converting each
+its 3D offset from the camera (the Ghost-YOLOv11n paper smooths its ranging with an EKF; converting each
 measurement to a position with a covariance long along the line of sight, where the range is
 uncertain, and thin across it, where the bearing is precise, keeps the filter linear).
 """

@@ -1,4 +1,4 @@
-"""Kalman tracking of detection boxes (seed 002 §3.1.6), for pads and obstacles alike.
+"""Kalman tracking of detection boxes (the Ghost-YOLOv11n paper's §3.1.6), for pads and obstacles alike.
 
 State [cx, cy, vx, vy, w, h] in pixels, constant velocity (filterpy). A track smooths its
 boxes, bridges short dropouts by prediction, and rejects a box that lies too far from its

@@ -1,4 +1,4 @@
-"""Obstacles tracked on the ground, in metres (seed 002's Kalman tracking, moved to the ground
+"""Obstacles tracked on the ground, in metres (the Ghost-YOLOv11n paper's Kalman tracking, moved to the ground
 plane so that the vehicle's own motion does not look like the obstacle's).
 
 Each track: a constant-velocity Kalman filter (filterpy) on the footprint centre [n, e, vn, ve],

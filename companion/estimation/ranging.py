@@ -1,6 +1,6 @@
 """Height above the pad from three sources, and the choice between them.
 
-- similar triangles (seed 002 Eqs. 11-14): distance = focal length x known size / pixel size,
+- similar triangles (the Ghost-YOLOv11n paper's Eqs. 11-14): distance = focal length x known size / pixel size,
   here over the longest known segment between two seen pad features (undistorted pixels), which
   keeps the ratio precise when the pad is small in the image;
 - PnP: the pose's own translation;
@@ -24,7 +24,7 @@ PNP_MIN_FEATURES = 2
 
 
 def similar_triangles_distance(focal_px: float, size_m: float, size_px: float) -> float:
-    """Seed 002 Eq. 14: D = F * W / w."""
+    """The Ghost-YOLOv11n paper's Eq. 14: D = F * W / w."""
     if size_px <= 0:
         raise ValueError("pixel size must be > 0")
     return focal_px * size_m / size_px

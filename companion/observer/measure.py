@@ -1,4 +1,4 @@
-"""From a detection box to a position: seed 002's similar triangles, made exact off-axis.
+"""From a detection box to a position: the Ghost-YOLOv11n paper's similar triangles, made exact off-axis.
 
 The detector's box is only a coarse cue (at 60 m a 0.56 m drone is ten pixels wide, and a box
 around a foreshortened disc is not its width). So the drone's silhouette is cut out of the full-

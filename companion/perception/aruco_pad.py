@@ -1,4 +1,4 @@
-"""ArUco pad detector (seed 001 §III.C, extended to a full pose).
+"""ArUco pad detector (the safety-aware landing paper's §III.C, extended to a full pose).
 
 Every visible corner of every pad marker goes into one planar PnP (IPPE), so the pose holds
 with anything from one marker to all of them. The pad box is the min/max of all corners, the

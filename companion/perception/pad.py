@@ -19,7 +19,7 @@ class PadObservation:
     timestamp: float  # capture time of the frame (monotonic s)
     rotation_cam_from_pad: np.ndarray  # 3x3: pad-frame vectors into the camera frame
     translation_cam_m: np.ndarray  # pad origin in the camera frame, metres
-    box_px: tuple[float, float, float, float]  # x1, y1, x2, y2 over all seen features (seed 001)
+    box_px: tuple[float, float, float, float]  # x1, y1, x2, y2 over all seen features (the safety-aware landing paper)
     features_seen: tuple[int, ...]  # e.g. ArUco marker ids
     features_expected: tuple[int, ...]  # features whose projection lies inside the image
     reprojection_error_px: float

@@ -1,4 +1,4 @@
-"""Pattern-pad detector: the learned A-YOLOX model, seed 000's positioning, then a metric pose.
+"""Pattern-pad detector: the learned A-YOLOX model, the A-YOLOX paper's positioning, then a metric pose.
 
 Pixels first (issue "mind the pixels"): a 1 m pad 30 m below a 1280x720, 70 degree camera is
 about 30 px wide, 7 px after shrinking the frame into a 320 px network input. So the frame is
@@ -6,7 +6,7 @@ searched whole at the larger acquisition input (640: 15 px), and, once the pad i
 window around where it was is looked at, at full resolution (the tracking input, 320 px; the
 window grows with the pad and is shrunk into the input once the pad is bigger than it).
 
-The boxes then go through the positioning rules of seed 000 §3.3 (pattern_positioning). Beyond
+The boxes then go through the positioning rules of the A-YOLOX paper's §3.3 (pattern_positioning). Beyond
 the paper, the triangle names the small patterns, and a planar PnP over their centres gives the
 pad's pose (offsets, height and yaw in metres and radians, not pixels). From high up, with the
 outer pattern only, the pose is the ray through the box centre at the range its ring's size
@@ -52,7 +52,7 @@ OUTER_FEATURE = 6  # features_seen id of the outer pattern (the small ones are 0
 
 
 class PatternPoseSolver:
-    """Seed 000's positioning on the boxes of one frame, then the pad's pose (no network here)."""
+    """The A-YOLOX paper's positioning on the boxes of one frame, then the pad's pose (no network here)."""
 
     def __init__(self, pad: PatternPadGeometry, camera: CameraModel):
         self.pad = pad

@@ -1,4 +1,4 @@
-"""Seed 000's high- and low-altitude positioning (§3.3) on the pattern pad's detector boxes.
+"""The A-YOLOX paper's high- and low-altitude positioning (§3.3) on the pattern pad's detector boxes.
 
 - Switching rule: N boxes in the frame (outer and small patterns together); N < 4 or N > 7 ->
   the high-altitude algorithm, 4 <= N <= 7 -> the low-altitude algorithm.
@@ -73,7 +73,7 @@ class Box:
 
 
 def choose_algorithm(n_boxes: int) -> str:
-    """'low' for 4..7 boxes in the frame, 'high' otherwise (seed 000 Fig. 1)."""
+    """'low' for 4..7 boxes in the frame, 'high' otherwise (the A-YOLOX paper's Fig. 1)."""
     return "low" if LOW_ALTITUDE_MIN_BOXES <= n_boxes <= LOW_ALTITUDE_MAX_BOXES else "high"
 
 

@@ -1,6 +1,6 @@
 """Does an obstacle overlap the pad (plus its safety margin)?
 
-Seed 001's Algorithm 1 tests whether a corner of one box lies inside the other (its Eqs. 1-2).
+The safety-aware landing paper's Algorithm 1 tests whether a corner of one box lies inside the other (its Eqs. 1-2).
 That misses a cross-shaped overlap, where neither box has a corner inside the other: pad
 [0,10]x[0,10] and obstacle [-5,15]x[4,6]. The tests here are exact: interval overlap on both
 axes for image boxes, and convex-polygon intersection in the ground plane in metres, where the
@@ -16,7 +16,7 @@ Box = tuple[float, float, float, float]  # x1, y1, x2, y2 with x1 <= x2, y1 <= y
 
 
 def paper_overlap(pad: Box, obstacle: Box) -> bool:
-    """Seed 001 Eqs. (1) and (2), as published (kept to show what it misses)."""
+    """The safety-aware landing paper's Eqs. (1) and (2), as published (kept to show what it misses)."""
     x1, y1, x2, y2 = pad
     a1, b1, a2, b2 = obstacle
     eq1 = (x1 <= a1 <= x2 or x1 <= a2 <= x2) and (y1 <= b1 <= y2 or y1 <= b2 <= y2)

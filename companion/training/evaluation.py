@@ -144,7 +144,7 @@ def evaluate(name: str, model: Path, test_dir: Path, input_size: int | None = No
 
 
 def format_table(rows: list[EvalRow]) -> str:
-    """The layout of seed 000's Tables 4 and 5: model, size and cost, AP figures (%), speed."""
+    """The layout of the A-YOLOX paper's Tables 4 and 5: model, size and cost, AP figures (%), speed."""
     head = (f"{'model':<16} {'input':>5} {'params':>8} {'GFLOPs':>7} {'AP50':>6} {'AP75':>6} {'mAP':>6} {'APs':>6} {'APm':>6} {'APl':>6}"
             f" {'AP50 pad':>8} {'AP50 mk':>8} {'ms/frame':>8} {'FPS':>6}")
     lines = [head, "-" * len(head)]
@@ -161,7 +161,7 @@ def format_table(rows: list[EvalRow]) -> str:
     return "\n".join(lines)
 
 
-# --------------------------------------------------------------------------- the drone detector (seed 002 Table 3)
+# --------------------------------------------------------------------------- the drone detector (the Ghost-YOLOv11n paper's Table 3)
 
 OPERATING_SCORE = 0.3  # P, R and F1 are counted at this score, matching at IoU 0.5
 MATCH_IOU = 0.5
@@ -266,7 +266,7 @@ def evaluate_drone(name: str, model: Path, test_dir: Path, input_size: int, fram
 
 def format_drone_table(rows: list[DroneRow], frame_size: tuple[int, int], input_size: int, threads: int,
                        score: float = OPERATING_SCORE) -> str:
-    """Seed 002 Table 3's layout: model, Para (M), GFLOPs, P, R, F1, mAP50, mAP50:95 (%), then
+    """The layout of the Ghost-YOLOv11n paper's Table 3: model, Para (M), GFLOPs, P, R, F1, mAP50, mAP50:95 (%), then
     this CPU's latency per frame and FPS (the paper's FPS is its RK3588S NPU's)."""
     head = (f"{'model':<22} {'Para (M)':>8} {'GFLOPs':>9} {'P (%)':>6} {'R (%)':>6} {'F1 (%)':>6} {'mAP50':>6}"
             f" {'mAP50:95':>8} {'ms/frame':>8} {'FPS':>5} {'size':>7}")

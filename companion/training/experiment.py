@@ -22,7 +22,7 @@ class Experiment:
     attention: bool = True  # CBAM in the backbone (off: the Table 4 baseline)
     task: str = "pattern"  # pattern: the landing pad (synthetic); drone: multirotors against the sky (drone_synthetic)
     classes: tuple[str, ...] = ("pad", "marker")
-    variant: str = "silu"  # network.VARIANTS: silu, relu, ghost (seed 002 Table 3)
+    variant: str = "silu"  # network.VARIANTS: silu, relu, ghost (the Ghost-YOLOv11n paper's Table 3)
     widths: tuple[int, ...] = (16, 24, 48, 80, 112)  # backbone stages
     neck_width: int = 48
     stride4_width: int = 0  # > 0: the neck's path down to stride 4 and back (network.PAFPN), this wide
@@ -96,7 +96,7 @@ TEST_IMAGES = 1000
 TEST_SEED = 2
 TEST_DIR = REPO / "data" / "pattern_test"
 
-# The shipped model, and seed 000's Table 4 ablation (CBAM on / off) as a pair with one shorter
+# The shipped model, and the A-YOLOX paper's Table 4 ablation (CBAM on / off) as a pair with one shorter
 # recipe: the pair is the controlled comparison; the shipped model has the longer schedule.
 # The shipped model is trained in three stages, on the 320 px scenes enlarged to 416 px: the
 # detector cuts a 320 px window around the pad at full resolution and enlarges it 1.3x into its
@@ -131,7 +131,7 @@ EXPERIMENTS = {
     "ablation-no-cbam": Experiment("ablation-no-cbam", attention=False, epochs=ABLATION_EPOCHS,
                                    output=PAD_MODEL_DIR / "ablation" / "no-cbam.onnx"),
 }
-# The ground observer's drone detector (seed 002 Table 3): the three variants with one recipe,
+# The ground observer's drone detector (the Ghost-YOLOv11n paper's Table 3): the three variants with one recipe,
 # so that the comparison is controlled. Trained on 256 px windows at the pixel scale they are run
 # at: of the synthetic 1280x960 skies (320 px scenes) and of the real 640x480 frames
 # (datasets/drone-real-train, its training groups twice per epoch: a third of the windows). The

@@ -1,4 +1,4 @@
-"""The pattern-pad detector: a small anchor-free YOLOX-style network with CBAM attention (seed 000 §3.2).
+"""The pattern-pad detector: a small anchor-free YOLOX-style network with CBAM attention (the A-YOLOX paper's §3.2).
 
 CSP backbone (strides 2..32), CBAM after each of the three output stages (switchable, for the
 Table 4 ablation), a light PAFPN neck, and YOLOX's decoupled head (classification apart from
@@ -26,7 +26,7 @@ class ConvBnAct(nn.Sequential):
 
 
 class GhostConv(nn.Module):
-    """GhostNet's module (seed 002 §3.1.3, as ultralytics builds it): a primary convolution
+    """GhostNet's module (the Ghost-YOLOv11n paper's §3.1.3, as ultralytics builds it): a primary convolution
     gives half the output channels, a cheap depthwise 5x5 convolution of those gives the other
     half ("ghost" features), concatenated. Same in/out channels and stride as the conv it replaces."""
 
@@ -43,7 +43,7 @@ class GhostConv(nn.Module):
 
 @dataclass(frozen=True)
 class Layers:
-    """Which convolution and activation the network is built of (seed 002 Table 3's variants):
+    """Which convolution and activation the network is built of (the variants of the Ghost-YOLOv11n paper's Table 3):
     silu (standard convolutions, SiLU: the baseline), relu (the same with ReLU: the NPU-friendly
     one), ghost (GhostConv in place of every standard convolution, SiLU). Depthwise convolutions
     stay depthwise; the 1x1 prediction layers stay plain."""
@@ -106,7 +106,7 @@ class SPPF(nn.Module):
 
 class CBAM(nn.Module):
     """Channel attention (shared MLP over max- and average-pooled channels), then spatial
-    attention (a 7x7 convolution over the channel-wise max and mean): seed 000 Eqs. 1-2."""
+    attention (a 7x7 convolution over the channel-wise max and mean): the A-YOLOX paper's Eqs. 1-2."""
 
     def __init__(self, c: int, reduction: int = 8, kernel: int = 7):
         super().__init__()

@@ -1,4 +1,4 @@
-"""INT8 quantization of a trained detector for the edge (seed 002's deployment step, on onnxruntime).
+"""INT8 quantization of a trained detector for the edge (the Ghost-YOLOv11n paper's deployment step, on onnxruntime).
 
 Static quantization in QDQ format, weights per channel (int8), activations per tensor (uint8),
 calibrated over the first `calibration_images` training scenes in file order (a fixed order:

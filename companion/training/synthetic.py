@@ -1,4 +1,4 @@
-"""Copy-paste synthetic scenes of the pattern pad, labelled from the rendering (seed 000 §3.1).
+"""Copy-paste synthetic scenes of the pattern pad, labelled from the rendering (the A-YOLOX paper's §3.1).
 
 Each scene pastes the printed pad, through a random camera pose (scale, position, rotation,
 tilt), onto a background: procedural ground, or a photograph that scikit-image ships. Three

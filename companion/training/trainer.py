@@ -1,4 +1,4 @@
-"""Training of the pattern-pad detector on CPU, and its ONNX export (seed 000 §3.2).
+"""Training of the pattern-pad detector on CPU, and its ONNX export (the A-YOLOX paper's §3.2).
 
 YOLOX's recipe at a small scale: SimOTA label assignment, IoU loss for the boxes and binary
 cross-entropy for objectness and classes, mosaic and colour augmentation (mosaic off for the
@@ -689,7 +689,7 @@ def write_provenance(exp: Experiment, summary: dict) -> Path:
         f" training windows of the scenes at the {exp.input_size} px input, CBAM {'on' if exp.attention else 'off'},"
         f" seed {exp.seed}{'; forward pass in bfloat16 (autocast)' if exp.bf16 else ''}"
         f"{', channels-last tensors' if exp.channels_last else ''}.",
-        *([(f"- Network: variant `{exp.variant}` (seed 002 Table 3), backbone widths {exp.widths}, neck/head width"
+        *([(f"- Network: variant `{exp.variant}` (the Ghost-YOLOv11n paper's Table 3), backbone widths {exp.widths}, neck/head width"
             f" {exp.neck_width}{f', neck path to stride 4 ({exp.stride4_width} wide)' if exp.stride4_width else ''},"
             f" classes {exp.classes}.")] if exp.task != "pattern" or exp.stride4_width else []),
         *([f"- Fine-tuned from `companion train --exp {exp.init_from}` (trained first by this command when missing);"
