@@ -28,7 +28,7 @@ log = logging.getLogger("companion")
 
 # The optional packages (pyproject.toml's extras) and the extra that brings each: the drone's
 # base install runs `companion run` without them.
-EXTRA_OF_MODULE = {"skimage": "sim", "matplotlib": "sim", "PIL": "sim", "tqdm": "sim", "pycocotools": "eval",
+EXTRA_OF_MODULE = {"skimage": "sim", "matplotlib": "print", "PIL": "print", "pycocotools": "eval",
                    "torch": "train", "onnx": "train"}
 
 

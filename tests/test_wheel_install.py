@@ -23,7 +23,7 @@ import pytest
 
 from .conftest import REPO
 
-OPTIONAL = ("skimage", "pycocotools", "matplotlib", "PIL", "tqdm", "torch", "onnx", "sitl")
+OPTIONAL = ("skimage", "pycocotools", "matplotlib", "PIL", "tqdm", "torch", "onnx", "sitl")  # none imported by the daemon
 
 DAEMON_CHECK = """
 import importlib.util, json, sys
