@@ -38,14 +38,15 @@ make_obstacle_detector(load_mission("missions/demo.yaml"))  # the shipped obstac
 print(json.dumps({
     "assets": str(assets.root()), "mission": str(pattern.path),
     "installed": {m: importlib.util.find_spec(m) is not None for m in ("skimage", "pycocotools")},
-    "imported": sorted(m for m in %r if m in sys.modules),
+    "imported": sorted(m for m in OPTIONAL if m in sys.modules),
 }))
-""" % (OPTIONAL,)
+""".replace("OPTIONAL", repr(OPTIONAL))
 
 
 def _run(cmd, cwd: Path, timeout: float = 600) -> subprocess.CompletedProcess:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "COMPANION_ASSETS")}
-    out = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    out = subprocess.run([str(c) for c in cmd], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout,
+                         check=False)
     assert out.returncode == 0, f"{cmd}: exit {out.returncode}\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}"
     return out
 
