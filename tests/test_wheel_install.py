@@ -1,8 +1,8 @@
 """The product as an integrator installs it: a wheel (not the checkout), in a fresh venv.
 
 1. `pip install companion-*.whl -c constraints.txt`, the base install of the drone daemon:
-   `companion --help` and `companion run --help` work, the daemon's modules import, none of scikit-image,
-   pycocotools and matplotlib is installed, none of the optional packages is imported on that
+   `companion --help` and `companion run --help` work, the daemon's modules import, neither
+   scikit-image nor pycocotools is installed, none of the optional packages is imported on that
    path, and the shipped pad and obstacle models load from the wheel's own files.
 2. `pip install 'companion-*.whl[sim]'`: a simulated landing (`companion sim`) from a directory
    outside the checkout finds the shipped mission, scenario, configuration and models.
@@ -37,7 +37,7 @@ make_pad_detector(pattern)                         # the shipped pattern-pad mod
 make_obstacle_detector(load_mission("missions/demo.yaml"))  # the shipped obstacle model and labels
 print(json.dumps({
     "assets": str(assets.root()), "mission": str(pattern.path),
-    "installed": {m: importlib.util.find_spec(m) is not None for m in ("skimage", "pycocotools", "matplotlib")},
+    "installed": {m: importlib.util.find_spec(m) is not None for m in ("skimage", "pycocotools")},
     "imported": sorted(m for m in OPTIONAL if m in sys.modules),
 }))
 """.replace("OPTIONAL", repr(OPTIONAL))
@@ -75,7 +75,7 @@ def test_wheel_base_install_then_sim_from_elsewhere(wheel, tmp_path):
     site = str(env_dir.resolve())
     assert found["assets"].startswith(site) and "_assets" in found["assets"], found
     assert found["mission"].startswith(site), found
-    assert found["installed"] == {"skimage": False, "pycocotools": False, "matplotlib": False}, found
+    assert found["installed"] == {"skimage": False, "pycocotools": False}, found
     assert found["imported"] == [], f"the daemon's path imports optional packages: {found['imported']}"
 
     # 2. the simulator's extra, then the main command from a directory outside the checkout

@@ -9,10 +9,11 @@ from __future__ import annotations
 import itertools
 
 import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
 
 from ..config import AirTrackingConfig
 from ..observer.measure import AirMeasurement
-from .kalman import KalmanFilter, white_noise_acceleration
 
 GATE_CHI2 = 16.27  # 3 degrees of freedom, 99.9 %: a measurement further than this starts a new track
 BEARING_SIGMA_RAD = 0.002  # one measurement's angular error (a pixel or two)
@@ -69,7 +70,7 @@ class AirTrack:
         self.kf.F = f
         # white-noise acceleration, scaled so that max_speed is reached in a few seconds
         accel_var = (self.cfg.max_speed_m_s / 4.0) ** 2
-        self.kf.Q = white_noise_acceleration(dt, accel_var, block_size=3, order_by_dim=False)
+        self.kf.Q = Q_discrete_white_noise(dim=2, dt=dt, var=accel_var, block_size=3, order_by_dim=False)
         self.kf.predict()
         self.t = t
 

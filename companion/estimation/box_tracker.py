@@ -1,6 +1,6 @@
 """Kalman tracking of detection boxes (the Ghost-YOLOv11n paper's §3.1.6), for pads and obstacles alike.
 
-State [cx, cy, vx, vy, w, h] in pixels, constant velocity (estimation/kalman.py). A track smooths its
+State [cx, cy, vx, vy, w, h] in pixels, constant velocity (filterpy). A track smooths its
 boxes, bridges short dropouts by prediction, and rejects a box that lies too far from its
 prediction (Mahalanobis gate). The multi-object tracker pairs boxes to tracks by the same
 distance (Hungarian assignment, scipy).
@@ -12,9 +12,8 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
+from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
-
-from .kalman import KalmanFilter
 
 GATE_CHI2_4DOF = 18.47  # 99.9 % for a 4-dimensional measurement
 POSITION_NOISE_PX = 3.0

@@ -1,7 +1,7 @@
 """Obstacles tracked on the ground, in metres (the Ghost-YOLOv11n paper's Kalman tracking, moved to the ground
 plane so that the vehicle's own motion does not look like the obstacle's).
 
-Each track: a constant-velocity Kalman filter (estimation/kalman.py) on the footprint centre [n, e, vn, ve],
+Each track: a constant-velocity Kalman filter (filterpy) on the footprint centre [n, e, vn, ve],
 and the latest footprint outline (the image box projected onto the ground, which keeps its
 true orientation: an axis-aligned box in north/east would grow a car parked askew). Footprints are paired with tracks by Mahalanobis distance
 (Hungarian assignment, scipy). A track counts only once confirmed by several detections; it is
@@ -18,9 +18,8 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
-
-from .kalman import KalmanFilter
 
 GATE_CHI2_2DOF = 13.82  # 99.9 % for a 2-dimensional measurement
 MIN_POSITION_NOISE_M = 0.15

@@ -1,7 +1,7 @@
 """The landing-target estimate: where the pad is in the local NED frame, how it moves, how sure.
 
 Each pad observation (camera frame) becomes a measurement in NED using the vehicle's pose at
-the frame's capture time and the camera mount. A Kalman filter (estimation/kalman.py) with state
+the frame's capture time and the camera mount. A Kalman filter (filterpy) with state
 [n, e, d, vn, ve] fuses them: for a moving pad (on a vehicle) constant velocity horizontally;
 for a fixed one no velocity at all (it stays zero), a slow random walk instead; a random walk
 vertically; measurement noise growing with range. The estimate is predicted
@@ -15,11 +15,12 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from filterpy.common import Q_discrete_white_noise
+from filterpy.kalman import KalmanFilter
 
 from ..config import CameraMount
 from ..geometry import camera_rotation_in_body, rot_ned_from_body, yaw_of
 from ..perception.pad import PadObservation
-from .kalman import KalmanFilter, white_noise_acceleration
 from .vehicle_state import Pose
 
 # Measurement noise: sigma = base + per-metre * range (PnP error grows with distance).
@@ -114,7 +115,7 @@ class TargetEstimator:
         if dt <= 0:
             return q
         if self.moving:
-            pair = white_noise_acceleration(dt, self.accel_sigma**2)
+            pair = Q_discrete_white_noise(dim=2, dt=dt, var=self.accel_sigma**2)
             for i, j in ((0, 3), (1, 4)):
                 q[np.ix_([i, j], [i, j])] = pair
         else:
