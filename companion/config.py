@@ -15,6 +15,7 @@ from typing import Annotated, Any, Literal
 import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from . import assets
 from .errors import ConfigError
 from .files import MAX_CONFIG_BYTES, checked_file, read_text
 
@@ -148,8 +149,8 @@ class ArucoPadConfig(Strict):
     size_m: PositiveFloat = 1.2
     """Side of the square pad, metres (the printed sheet)."""
     markers: tuple[ArucoMarker, ...] = ()
-    """Empty: the default layout (four corner markers as in seed 001, plus a small centre marker that
-    keeps the pad in view for the last metre)."""
+    """Empty: the default layout (four corner markers as in the safety-aware landing paper, plus a
+    small centre marker that keeps the pad in view for the last metre)."""
 
     @model_validator(mode="after")
     def _check_markers(self):
@@ -190,8 +191,8 @@ class PatternPadConfig(Strict):
 
 class PadConfig(Strict):
     type: Literal["aruco", "pattern"] = "aruco"
-    """Pad type: aruco (seed 001's four-marker pad, plus a centre marker) or pattern (seed 000's
-    nested square-and-circle pattern, found by the learned detector)."""
+    """Pad type: aruco (the safety-aware landing paper's four-marker pad, plus a centre marker) or
+    pattern (the A-YOLOX paper's nested square-and-circle pattern, found by the learned detector)."""
     latitude_deg: Annotated[float, Field(ge=-90, le=90)]
     """Surveyed pad centre, WGS84 latitude."""
     longitude_deg: Annotated[float, Field(ge=-180, le=180)]
@@ -273,7 +274,7 @@ class GustRejectionConfig(Strict):
 
 class DescentConfig(Strict):
     pid: PidConfig = PidConfig()
-    """Gains of the horizontal centering PID (seed 000 Eq. 4)."""
+    """Gains of the horizontal centering PID (the A-YOLOX paper's Eq. 4)."""
     gust_rejection: GustRejectionConfig = GustRejectionConfig()
     """Disturbance observer on the autopilot's velocity loop, for the centering and the touchdown."""
     speed_gain_per_s: PositiveFloat = 0.25
@@ -754,8 +755,9 @@ def apply_overrides(data: dict[str, Any], overrides: list[str], path, blame: dic
 def load_mission(path: str | Path, overrides: list[str] | tuple[str, ...] = (), *, override_source=None,
                  scenario: tuple[Path, tuple[str, ...]] | None = None) -> LoadedMission:
     """overrides: `section.field=value` settings, blamed on override_source (default: the mission
-    file) in errors; scenario: (scenario file, its mission_overrides), applied first."""
-    path = Path(path)
+    file) in errors; scenario: (scenario file, its mission_overrides), applied first.
+    A relative path that does not exist here may name a shipped mission (`missions/demo.yaml`)."""
+    path = assets.locate(path)
     data, blame = read_yaml_file(path), {}
     if scenario is not None:
         apply_overrides(data, list(scenario[1]), scenario[0], blame)
@@ -873,8 +875,9 @@ class LoadedObserver(BaseModel):
 
 
 def load_observer(path: str | Path, overrides: list[str] | tuple[str, ...] = (), need_model: bool = True) -> LoadedObserver:
-    """need_model: False where another detector is supplied (the simulator's ground truth)."""
-    path = Path(path)
+    """need_model: False where another detector is supplied (the simulator's ground truth).
+    A relative path that does not exist here may name a shipped file (`config/observer_sim.yaml`)."""
+    path = assets.locate(path)
     blame: dict[str, Any] = {}
     cfg = parse_model(ObserverConfig, apply_overrides(read_yaml_file(path), list(overrides), "--set", blame), path, blame)
     camera = load_camera(_referenced(path, "camera", cfg.camera))
