@@ -801,15 +801,15 @@ class DroneDetectorConfig(Strict):
     """The model's class names, in its order."""
     classes: tuple[str, ...] = ("drone",)
     """Which of them are aircraft to track."""
-    input_size: Annotated[int, Field(ge=64, le=2048, multiple_of=32)] = 640
-    """Network input (the whole frame is letterboxed to it). 640: the shipped model's operating point,
-    measured on real frames (a 640x480 camera at its own scale; 1280 there found fewer drones and
-    raised false alarms on tree lines); larger finds smaller drones on a larger frame, at about the
-    square of the cost."""
+    input_size: Annotated[int, Field(ge=64, le=2048, multiple_of=32)] = 800
+    """Network input (the whole frame is letterboxed to it). 800: the shipped model's operating point,
+    measured on real 640x480 frames (AP50 88.6 % at 640, 92.2 % at 800, 90.4 % at 960, 91.4 % at
+    1280, at 11, 25, 30 and 55 ms per frame on 2 cores); larger finds smaller drones on a larger
+    frame, at about the square of the cost."""
     score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.5
     """Detections below this score are dropped. 0.5: the shipped model's operating point on real
-    frames (precision 95 %, recall 92 %, 0.014 false alarms per drone-free frame; at 0.4 the false
-    alarms were four times as many for one point of recall, mostly on drones under 16 px)."""
+    frames at the 800 input (precision 93 %, recall 94 %, 0.013 false alarms per drone-free frame;
+    at 0.4 ten times the false alarms for the same recall)."""
     threads: Annotated[int, Field(ge=1, le=16)] = 2
     """onnxruntime intra-op threads (capped at the cores this process may use)."""
     rate_hz: Annotated[float, Field(gt=0, le=60)] = 10.0

@@ -15,7 +15,7 @@ drone_width_m: 0.56         # rotor tip to rotor tip of the drones flying here
 detector:
   model: ../models/drone/drone-ghost.onnx
   format: yolox
-  input_size: 640
+  input_size: 800
   score_threshold: 0.5
   rate_hz: 10
 tracking:

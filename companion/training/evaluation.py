@@ -386,7 +386,7 @@ def format_drone_real_table(rows: list[DroneRealRow]) -> str:
                      f"{r.latency_ms:8.1f} {r.fps:5.1f}")
     if rows:
         r = rows[0]
-        lines.append(f"{r.frames} real validation frames (whole groups of the real set, never trained on); boxes per size "
+        lines.append(f"{r.frames} real validation frames (of whole groups of the real set, with no copy in training); boxes per size "
                      f"(longer side, px): " + ", ".join(f"{s} {r.boxes_by_size[s]}" for s in sizes)
                      + f"; FA/frame: detections on the same {r.empty_frames} frames with the drones painted out. "
                      "AP from pycocotools; P, R and FA as the observer runs the detector (its NMS, then one box per drone), "
