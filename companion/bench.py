@@ -101,8 +101,8 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
         tiled = obstacle if isinstance(obstacle, TiledDetector) else TiledDetector(obstacle, tiles_cfg.overlap_px,
                                                                                    tiles_cfg.whole_frame)
         h, w = views[0][0].shape[:2]
-        stage(f"obstacle detector tiled, {w}x{h} ({len(tiled.tiles(w, h))} tiles of {tiled.input_size} px"
-              f"{' + whole frame' if tiled.whole_frame else ''})", lambda v: tiled.detect(v[0]), views[: max(3, frames // 8)])
+        stage(f"obstacle detector, {len(tiled.tiles(w, h))} tiles of {tiled.input_size} px"
+              f"{' + whole' if tiled.whole_frame else ''}", lambda v: tiled.detect(v[0]), views[: max(3, frames // 8)])
         results.extend(_safety_stages(loaded, obstacle, max(8, frames // 2), repeats))
     except Exception as exc:  # the model is optional for the landing itself
         results.append(StageTiming(f"obstacle detector: unavailable ({exc})", math.nan, math.nan, math.nan, math.nan))
