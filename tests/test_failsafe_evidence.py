@@ -58,3 +58,41 @@ def test_a_pilots_position_mode_is_never_a_failsafe_even_with_the_status():
     heartbeat(link, MAV_STATE_CRITICAL)
     link._on_mode(FlightMode.POSCTL)
     assert not link.control_loss.failsafe
+
+
+def test_a_setpoint_racing_the_pilots_mode_change_is_not_sent_and_not_a_failure():
+    """The mode change arrives on MAVSDK's thread while a setpoint is on its way: the release
+    destroys the offboard plugin under it. The setpoint is dropped quietly (the landing then sees
+    the pilot's mode), where an error raised here had turned the pilot's HOLD into a fallback."""
+    import asyncio
+
+    from companion.control.centering import VelocitySetpoint
+
+    link = link_in_offboard()
+
+    class OffboardDestroyedUnderTheCall:
+        def __init__(self):
+            self.destroyed = False
+
+        async def set_velocity_ned(self, _):
+            link._on_mode(FlightMode.HOLD)  # heard meanwhile: releases and destroys
+            raise RuntimeError("Offboard has been destroyed")
+
+        def destroy(self):
+            self.destroyed = True
+
+        _plugin = SimpleNamespace(set_velocity_ned=lambda _: None)
+
+    link._offboard = off = OffboardDestroyedUnderTheCall()
+    assert asyncio.run(link.send(VelocitySetpoint(0.0, 0.0, 0.0, 0.0))) is False
+    assert off.destroyed and not link.in_control and link.control_loss.mode == "HOLD"
+    assert link.setpoints_sent == 0
+
+    link2 = link_in_offboard()  # the same error while still in control is a real failure
+    link2._offboard = SimpleNamespace(set_velocity_ned=_raises)
+    with pytest.raises(RuntimeError):
+        asyncio.run(link2.send(VelocitySetpoint(0.0, 0.0, 0.0, 0.0)))
+
+
+async def _raises(_):
+    raise RuntimeError("Offboard has been destroyed")

@@ -402,6 +402,27 @@ def test_a_pilot_mode_seen_after_an_outage_is_never_resumed_over(demo_mission):
     assert result.outcome is Phase.PILOT_OVERRIDE and link.handovers == []
 
 
+def test_an_internal_failure_after_the_pilots_mode_commands_nothing_over_it(demo_mission):
+    """A failure on the companion's side once the pilot has taken the vehicle (here a setpoint
+    that raises, as when the offboard plugin is torn down under it) ends in pilot_override: the
+    mission's fallback is not commanded over the pilot's mode."""
+    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"})
+    machine = LandingStateMachine(m, link, ScriptedPipeline())
+    original = link.send
+
+    async def send(sp):
+        if link.outage_until is not None and time.monotonic() > link.outage_until:
+            link.control_loss = ControlLoss(time.monotonic(), "HOLD", "pilot")
+            raise RuntimeError("Offboard has been destroyed")
+        return await original(sp)
+
+    link.send = send
+    outage_in(machine, link, Phase.CENTER_DESCEND, 1.6)
+    result = run(machine)
+    assert result.outcome is Phase.PILOT_OVERRIDE and link.handovers == []
+
+
 def outage_in(machine, link, phase, seconds):
     def on_transition(p, reason):
         if p is phase and link.outage_until is None and Phase.LINK_LOST not in phases(machine):

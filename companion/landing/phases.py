@@ -408,6 +408,12 @@ class LandingStateMachine:
 
     async def switch_to_fallback(self, reason: str, action: str | None = None) -> bool:
         """Hand the vehicle to the mission's fallback (or `action`: land, hold, rtl)."""
+        loss = self.link.control_loss
+        if loss is not None and not loss.failsafe:
+            # The pilot has the vehicle in a mode of their own: that is its defined behaviour, and
+            # no fallback of ours is commanded over it, whatever went wrong on this side.
+            log.error("%s; the pilot's %s stands, no fallback commanded", reason, loss.mode)
+            return await self.switch_to_pilot_override()
         action = action or self.m.fallback
         mode = FALLBACK_MODES[action]
         self._enter(Phase.FALLBACK, f"{reason}: {action}", "warning")

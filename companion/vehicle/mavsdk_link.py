@@ -357,9 +357,18 @@ class MavsdkLink:
 
     async def send(self, sp: VelocitySetpoint) -> bool:
         """One setpoint; False (and nothing sent) if the companion is no longer in control."""
-        if not self.in_control or self._offboard is None:
+        off = self._offboard
+        if not self.in_control or off is None:
             return False
-        await self._offboard.set_velocity_ned(self._mavsdk_setpoint(sp))
+        try:
+            await off.set_velocity_ned(self._mavsdk_setpoint(sp))
+        except RuntimeError:
+            # A mode change by the pilot or the autopilot, heard on MAVSDK's thread while this
+            # setpoint was on its way, released control and destroyed the plugin: nothing was
+            # sent, and that is no failure of ours (the pilot's mode stands).
+            if self.in_control:
+                raise
+            return False
         self.setpoints_sent += 1
         return True
 
