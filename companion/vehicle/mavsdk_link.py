@@ -180,14 +180,16 @@ class MavsdkLink:
         self._tasks.append(asyncio.ensure_future(pump()))
 
     async def wait_ready(self, timeout_s: float = 10.0) -> None:
-        """Until position, attitude and mode have all been heard."""
+        """Until position, attitude, mode and the armed state have all been heard (the landing's
+        first check reads the armed state: unheard, it reads as disarmed, 'nothing to land')."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             t = self.telemetry
-            if self.history.ready() and t.flight_mode != "UNKNOWN" and math.isfinite(t.latitude_deg):
+            if (self.history.ready() and t.flight_mode != "UNKNOWN" and math.isfinite(t.latitude_deg)
+                    and math.isfinite(t.armed_t)):
                 return
             await asyncio.sleep(0.05)
-        raise LinkError(f"autopilot on '{self.url}' sends no position, attitude or mode telemetry")
+        raise LinkError(f"autopilot on '{self.url}' sends no position, attitude, mode or armed-state telemetry")
 
     async def close(self) -> None:
         for task in self._tasks:
