@@ -94,10 +94,10 @@ def make_obstacle_detector(loaded: LoadedMission):
                                 input_size=cfg.input_size)
     if not cfg.tiles.enabled:
         return detector
-    if cfg.tiles.overlap_px >= detector.input_size // 2:
-        raise ConfigError(loaded.path, "safety.obstacles.tiles.overlap_px", str(cfg.tiles.overlap_px),
-                          f"must be under half the tile, the model's {detector.input_size} px input")
-    return TiledDetector(detector, cfg.tiles.overlap_px, cfg.tiles.whole_frame)
+    try:
+        return TiledDetector(detector, cfg.tiles.overlap_px, cfg.tiles.whole_frame)
+    except ValueError as exc:  # the tiles' own rule, named as the mission field
+        raise ConfigError(loaded.path, "safety.obstacles.tiles.overlap_px", str(cfg.tiles.overlap_px), str(exc)) from None
 
 
 @contextlib.contextmanager

@@ -34,7 +34,7 @@ class TiledDetector:
 
     def __init__(self, detector: OnnxDetector, overlap_px: int, whole_frame: bool = True):
         if not 0 <= overlap_px < detector.input_size // 2:
-            raise ValueError(f"tile overlap {overlap_px} px: must be 0 or more and under half the tile ({detector.input_size} px)")
+            raise ValueError(f"must be 0 or more and under half the tile, the model's {detector.input_size} px input")
         self.detector = detector
         self.overlap_px = overlap_px
         self.whole_frame = whole_frame
