@@ -164,11 +164,20 @@ def run(ctx: click.Context, mission_path: str, url: str, camera_spec: str, rende
     except CompanionError as exc:
         recorder.close({"outcome": "error", "reason": str(exc)})
         _fail(exc)
-    recorder.close({"outcome": result.outcome.value, "reason": result.reason, "retries": result.retries,
-                    "holds": result.holds, "time_per_phase_s": result.time_per_phase(),
-                    "height_sources": result.height_sources, "perception": result.perception,
-                    "landing_estimate": result.landing_estimate})
-    click.echo(f"outcome: {result.outcome.value} ({result.reason}); flight record: {recorder.folder}")
+    summary = {"outcome": result.outcome.value, "reason": result.reason, "retries": result.retries,
+               "holds": result.holds, "time_per_phase_s": result.time_per_phase(),
+               "height_sources": result.height_sources, "perception": result.perception,
+               "landing_estimate": result.landing_estimate}
+    # A rendered camera knows which pose it drew from, and against a simulator's ground truth
+    # where the vehicle really is: that is the landing error to report, not the estimate's.
+    truth = getattr(frames, "true_offset_from_pad", lambda: None)()
+    if getattr(frames, "pose_source", None):
+        summary["camera_pose"] = frames.pose_source
+    if truth is not None:
+        summary["true_offset_from_pad_m"] = {"horizontal": round(truth[0], 4), "height": round(truth[1], 3)}
+    recorder.close(summary)
+    where = f"; {truth[0] * 100:.1f} cm from the pad by the simulator's truth" if truth is not None else ""
+    click.echo(f"outcome: {result.outcome.value} ({result.reason}){where}; flight record: {recorder.folder}")
     sys.exit(0 if result.landed or _stopped_cleanly(result) else 1)
 
 

@@ -42,5 +42,12 @@ def test_run_lands_on_a_simulator_with_nothing_but_mavlink(tmp_path, demo_missio
     assert record.touchdown is not None
     print(f"landing error {record.landing_error_m * 100:.1f} cm")
     assert record.landing_error_m <= 0.10
+    # The camera drew from the simulator's truth (HIL_STATE_QUATERNION), so the error that
+    # `companion run` reports is the true one, not its estimate's.
+    import re
+
+    said = re.search(r"([0-9.]+) cm from the pad by the simulator's truth", out)
+    assert said is not None, out[-500:]
+    assert abs(float(said.group(1)) / 100 - record.landing_error_m) < 0.02
     # Only the companion commanded the vehicle, in OFFBOARD, as in a real flight.
     assert any(m[1] == "OFFBOARD" and m[2] == "command" for m in record.mode_changes())
