@@ -34,6 +34,11 @@ PHYSICS_DT_S = 0.005
 TRAJECTORY_PERIOD_S = 0.04
 OFFBOARD_ENTRY_SETPOINT_AGE_S = 0.5  # PX4 wants a live setpoint stream before OFFBOARD
 LANDED_CONFIRM_S = 0.3
+# PX4's vertical velocity loop (MPC_Z_VEL_I_ACC) and how far below hover the thrust must fall
+# for "low thrust" (MulticopterLandDetector: 60 % of the way from MPC_THR_MIN 0.08 to a hover
+# thrust of 0.5 with the hover-thrust estimate valid, in m/s^2 of upward acceleration).
+PX4_Z_VEL_I_ACC_PER_S = 2.0
+PX4_LOW_THRUST_DEFICIT_M_S2 = 3.3
 HOLD_POSITION_GAIN_PER_S = 1.0
 HOLD_MAX_SPEED_M_S = 3.0
 RTL_SPEED_M_S = 5.0
@@ -64,7 +69,9 @@ PILOT_MODES = {"MANUAL", "ALTCTL", "POSCTL", "ACRO", "STABILIZED"}
 DEFAULT_STREAM_HZ = {
     "HEARTBEAT": 1.0, "GLOBAL_POSITION_INT": 30.0, "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 50.0,
     "EXTENDED_SYS_STATE": 5.0, "HOME_POSITION": 0.5, "SYS_STATUS": 2.0, "BATTERY_STATUS": 1.0,
-    "GPS_RAW_INT": 5.0, "DISTANCE_SENSOR": 20.0,
+    "GPS_RAW_INT": 5.0, "DISTANCE_SENSOR": 20.0, "CURRENT_MODE": 0.5,
+    # The simulator's ground truth, as PX4 SIH publishes it (on request here; on a link of its own there).
+    "HIL_STATE_QUATERNION": 0.0,
 }
 MSG_ID = {name: getattr(mavlink, f"MAVLINK_MSG_ID_{name}") for name in DEFAULT_STREAM_HZ}
 NAME_BY_ID = {v: k for k, v in MSG_ID.items()}
@@ -123,6 +130,10 @@ class FakeAutopilot:
         self.next_send = {name: 0.0 for name in self.stream_hz}
         self.on_ground_since: float | None = time.monotonic() if truth.on_ground else None
         self.landed = truth.on_ground
+        self.landed_since = time.monotonic()
+        self.current_mode_sent: str | None = None
+        self.contact_since: float | None = None
+        self.ground_push_m = 0.0
         self.fired_pilot_actions: set[int] = set()
         # PX4's vehicle_status.failsafe: set by its own failsafe, cleared by any other mode change or
         # a disarm. It shows in every HEARTBEAT (MAV_STATE_CRITICAL), so a link that was down when
@@ -175,14 +186,22 @@ class FakeAutopilot:
     def _now(self) -> float:
         return time.monotonic()
 
+    def clock_s(self, now: float | None = None) -> float:
+        """The autopilot's own clock (time since boot): its rate and offset against the wall
+        clock are the scenario's, as PX4's lockstep SITL clock runs slow on a loaded machine."""
+        ap = self.sc.autopilot
+        return ap.clock_offset_s + ap.clock_rate * ((self._now() if now is None else now) - self.boot)
+
     def _boot_ms(self) -> int:
-        return int((self._now() - self.boot) * 1000) & 0xFFFFFFFF
+        return int(self.clock_s() * 1000) & 0xFFFFFFFF
 
     def _pos_est(self) -> np.ndarray:
         return self.vehicle.s.pos + self.gps_err
 
     def _vel_est(self) -> np.ndarray:
-        return self.vehicle.s.vel
+        # What the autopilot's velocity loop holds: with an estimator that wanders, "still" is
+        # moving in truth (PX4 SIH drifted 0.2-0.5 m in its last metre with zero commanded).
+        return self.vehicle.s.vel + self.gps.velocity_error
 
     def _event(self, text: str) -> None:
         self.record["events"].append((self._now(), text))
@@ -304,7 +323,8 @@ class FakeAutopilot:
                 return mavlink.MAV_RESULT_ACCEPTED
             if not self.armed:
                 return mavlink.MAV_RESULT_ACCEPTED
-            if not self.landed and int(msg.param2) != ARM_FORCE_MAGIC:
+            forced = math.isfinite(msg.param2) and int(msg.param2) == ARM_FORCE_MAGIC  # MAVSDK sends NaN
+            if not self.landed and not forced:
                 return mavlink.MAV_RESULT_DENIED
             self._disarm("disarm command")
             return mavlink.MAV_RESULT_ACCEPTED
@@ -322,6 +342,8 @@ class FakeAutopilot:
             name = NAME_BY_ID.get(int(msg.param1))
             if name is None:
                 return mavlink.MAV_RESULT_UNSUPPORTED
+            if name == "HEARTBEAT" and not self.sc.autopilot.heartbeat_rate_settable:
+                return mavlink.MAV_RESULT_FAILED  # PX4: HEARTBEAT is a constant-rate stream
             interval_us = msg.param2
             if interval_us == 0:
                 self.stream_hz[name] = DEFAULT_STREAM_HZ[name]
@@ -440,14 +462,48 @@ class FakeAutopilot:
                 "obstacles": self.obstacles.state(now)[:len(self.sc.obstacles)].tolist(),
             }
             self._event(f"touchdown {np.linalg.norm(err):.3f} m from the pad centre")
-        # landing detection: on the ground and not commanded up, for a while
-        if s.on_ground and self.armed and vel_sp[2] >= -0.2:
-            self.on_ground_since = self.on_ground_since or now
-        elif not s.on_ground:
-            self.on_ground_since = None
-        self.landed = self.on_ground_since is not None and now - self.on_ground_since >= LANDED_CONFIRM_S
-        if self.armed and self.landed and now - self.on_ground_since >= LANDED_CONFIRM_S + self.sc.autopilot.auto_disarm_s:
+        was_landed = self.landed
+        if self.sc.autopilot.land_detector == "px4":
+            self.landed = self._px4_land_detector(dt, now, vel_sp)
+        else:  # on the ground and not commanded up, for a while
+            if s.on_ground and self.armed and vel_sp[2] >= -0.2:
+                self.on_ground_since = self.on_ground_since or now
+            elif not s.on_ground:
+                self.on_ground_since = None
+            self.landed = self.on_ground_since is not None and now - self.on_ground_since >= LANDED_CONFIRM_S
+        if self.landed and not was_landed:
+            self.landed_since = now
+            self._event("landing detected")
+        if self.armed and self.landed and now - self.landed_since >= self.sc.autopilot.auto_disarm_s:
             self._disarm("auto-disarm after landing")
+
+    def _px4_land_detector(self, dt: float, now: float, vel_sp: np.ndarray) -> bool:
+        """PX4's multicopter land detector (MulticopterLandDetector), reduced to what decides it
+        here: ground contact needs a commanded descent (>= 1.1 x LNDMC_Z_VEL_MAX), no vertical
+        or horizontal movement and low thrust, which the velocity loop reaches only by winding
+        down against the ground (P and I on the vertical speed error); landed once that has held
+        through the three hysteresis stages (LNDMC_TRIG_TIME / 3 each). Hovering on the ground
+        with no descent commanded is never a landing, as on PX4."""
+        ap, s = self.sc.autopilot, self.vehicle.s
+        if not self.armed:
+            return True
+        if self.landed and s.on_ground:
+            return True  # PX4 widens its thresholds once landed
+        vel = self._vel_est()
+        if s.on_ground and vel_sp[2] > 0.0:
+            self.ground_push_m += vel_sp[2] * dt
+        else:
+            self.ground_push_m = 0.0
+        thrust_deficit = (self.sc.airframe.vertical_velocity_gain_per_s * max(vel_sp[2] - vel[2], 0.0)
+                          + PX4_Z_VEL_I_ACC_PER_S * self.ground_push_m)
+        low_thrust = s.on_ground and thrust_deficit >= PX4_LOW_THRUST_DEFICIT_M_S2
+        contact = (low_thrust and vel_sp[2] >= 1.1 * ap.lndmc_z_vel_max_m_s and abs(vel[2]) < ap.lndmc_z_vel_max_m_s
+                   and math.hypot(vel[0], vel[1]) < ap.lndmc_xy_vel_max_m_s)
+        if not contact:
+            self.contact_since = None
+            return False
+        self.contact_since = self.contact_since or now
+        return now - self.contact_since >= ap.lndmc_trig_time_s
 
     def _link_dropped(self, now: float) -> bool:
         """Whether a scripted link outage is on now (nothing is sent, everything received is lost)."""
@@ -507,6 +563,20 @@ class FakeAutopilot:
             if self.failsafe and self.armed:
                 state = mavlink.MAV_STATE_CRITICAL  # as PX4's HEARTBEAT stream reports vehicle_status.failsafe
             m.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, base, self._custom_mode(), state)
+        elif name == "HIL_STATE_QUATERNION":
+            lat, lon, alt = ned_to_geodetic(s.pos, self.home_ref)
+            cr, sr = math.cos(s.roll / 2), math.sin(s.roll / 2)
+            cp, sp = math.cos(s.pitch / 2), math.sin(s.pitch / 2)
+            cy, sy = math.cos(s.yaw / 2), math.sin(s.yaw / 2)
+            q = [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+                 cr * cp * sy - sr * sp * cy]
+            m.hil_state_quaternion_send(int(self.clock_s() * 1e6), q, 0.0, 0.0, s.yaw_rate, int(lat * 1e7), int(lon * 1e7),
+                                        int(alt * 1000), int(s.vel[0] * 100), int(s.vel[1] * 100), int(s.vel[2] * 100),
+                                        0, 0, 0, 0, 0)
+        elif name == "CURRENT_MODE":
+            custom = self._custom_mode()
+            m.current_mode_send(0, custom, custom)
+            self.current_mode_sent = self.mode
         elif name == "GLOBAL_POSITION_INT":
             lat, lon, alt = ned_to_geodetic(pos, self.home_ref)
             m.global_position_int_send(tb, int(lat * 1e7), int(lon * 1e7), int(alt * 1000), int(-pos[2] * 1000),
@@ -555,6 +625,9 @@ class FakeAutopilot:
         for name, hz in self.stream_hz.items():
             if hz <= 0 or now < self.next_send[name]:
                 continue
+            if name == "CURRENT_MODE" and self.current_mode_sent == self.mode and hz > 2.0 \
+                    and now < self.next_send[name] + 0.5 - 1.0 / hz:
+                continue  # PX4 sends it when its status changes (published at about 2 Hz otherwise)
             self.next_send[name] = now + 1.0 / hz
             self._send(name)
 

@@ -49,19 +49,55 @@ class WindModel:
         return self.mean + np.array([g[0], g[1], 0.3 * g[2]])
 
 
+class SmoothWander:
+    """Second-order Gauss-Markov process per axis (white noise through two equal first-order
+    lags): stationary sigma, correlation R(s) = sigma^2 (1 + s/tau) exp(-s/tau). Smooth at short
+    lags, as PX4's EKF position error on GPS is (fitted in sitl/px4: 1 cm over 0.1 s, 30 cm over 5 s)."""
+
+    def __init__(self, sigma: np.ndarray, tau: np.ndarray, rng: np.random.Generator):
+        self.sigma, self.tau = np.asarray(sigma, float), np.asarray(tau, float)
+        self.value = np.zeros(self.sigma.size)
+        self.rate = np.zeros(self.sigma.size)
+        self._x1 = rng.normal(0.0, 1.0, self.sigma.size) * self.sigma * math.sqrt(2.0)
+        self._x2 = rng.normal(0.0, 1.0, self.sigma.size) * self.sigma
+        self.rng = rng
+
+    def step(self, dt: float) -> np.ndarray:
+        if not np.any(self.sigma > 0):
+            return self.value
+        a = np.exp(-dt / self.tau)
+        # first stage: GM with sigma*sqrt(2), so that the second stage has sigma
+        self._x1 = a * self._x1 + np.sqrt(1 - a * a) * self.sigma * math.sqrt(2.0) * self.rng.normal(size=self.sigma.size)
+        self._x2 = a * self._x2 + (1 - a) * self._x1
+        self.value = self._x2
+        # Its rate: the estimator's velocity error that goes with it (an EKF's position drifts at
+        # the rate its velocity is wrong), sigma/tau per axis.
+        self.rate = (self._x1 - self._x2) / self.tau
+        return self.value
+
+
 class GpsErrorModel:
-    """Error of the autopilot's position estimate: constant bias + slow drift + white noise."""
+    """Error of the autopilot's position estimate: constant bias + slow drift + the estimator's
+    smooth wander + white noise."""
 
     def __init__(self, cfg: Gps, rng: np.random.Generator):
         self.bias = np.array([cfg.bias_north_m, cfg.bias_east_m, cfg.bias_down_m])
         self.drift = GaussMarkov(cfg.drift_sigma_m, cfg.drift_tau_s, 3, rng)
+        self.wander = SmoothWander([cfg.wander_sigma_m, cfg.wander_sigma_m, cfg.wander_sigma_down_m],
+                                   [cfg.wander_tau_s, cfg.wander_tau_s, cfg.wander_tau_down_s], rng)
         self.noise = cfg.noise_m
         self.rng = rng
         self.value = self.bias.copy()
 
     def step(self, dt: float) -> np.ndarray:
-        self.value = self.bias + self.drift.step(dt) + self.rng.normal(0.0, self.noise, 3)
+        self.value = self.bias + self.drift.step(dt) + self.wander.step(dt) + self.rng.normal(0.0, self.noise, 3)
         return self.value
+
+    @property
+    def velocity_error(self) -> np.ndarray:
+        """The estimate's velocity error: the wander's rate (bias, slow drift and noise have none
+        to speak of)."""
+        return self.wander.rate
 
 
 @dataclass

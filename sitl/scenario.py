@@ -58,6 +58,13 @@ class Gps(Strict):
     drift_sigma_m: NonNegFloat = 0.03
     drift_tau_s: PositiveFloat = 60.0
     noise_m: NonNegFloat = 0.005
+    # The estimator's own smooth wander (second-order Gauss-Markov): PX4's EKF2 on SIH's GPS,
+    # fitted against SIH's truth (sitl/px4), is sigma 0.19 m per horizontal axis with tau 2.3 s,
+    # and 0.39 m down with tau 4.2 s (scenario px4_sitl).
+    wander_sigma_m: NonNegFloat = 0.0
+    wander_tau_s: PositiveFloat = 2.3
+    wander_sigma_down_m: NonNegFloat = 0.0
+    wander_tau_down_s: PositiveFloat = 4.2
 
 
 class Lighting(Strict):
@@ -218,8 +225,22 @@ class Autopilot(Strict):
     # PX4 COM_DISARM_LAND
     auto_disarm_s: NonNegFloat = 2.0
     heartbeat_rate_hz: PositiveFloat = 1.0
+    # PX4 refuses SET_MESSAGE_INTERVAL for HEARTBEAT (it stays at 1 Hz); CURRENT_MODE is sent
+    # at the rate asked for, whenever the status changed (PX4 v1.15+).
+    heartbeat_rate_settable: bool = False
     land_speed_m_s: PositiveFloat = 0.7
     rtl_altitude_m: PositiveFloat = 30.0
+    # The autopilot's clock (time_boot_ms, time_usec) against the wall clock: PX4's lockstep SITL
+    # clock fell 0.5-1.1 s behind in 2 min on a loaded 2-core machine (rate ~0.99).
+    clock_rate: Annotated[float, Field(gt=0.5, lt=2.0)] = 1.0
+    clock_offset_s: NonNegFloat = 0.0
+    # PX4's multicopter land detector (LNDMC_*): ground contact needs a commanded descent of at
+    # least 1.1 x z_vel_max, |vz| below z_vel_max, horizontal speed below xy_vel_max and low
+    # thrust; landed after trigger_time_s of it (three hysteresis stages of a third each).
+    land_detector: Literal["px4", "simple"] = "px4"
+    lndmc_z_vel_max_m_s: PositiveFloat = 0.25
+    lndmc_xy_vel_max_m_s: PositiveFloat = 1.5
+    lndmc_trig_time_s: PositiveFloat = 1.0
 
 
 class Airframe(Strict):

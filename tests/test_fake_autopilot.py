@@ -107,20 +107,92 @@ def test_landing_detection_and_auto_disarm(autopilot):
     assert state.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
 
 
-def test_heartbeat_rate_follows_set_message_interval(autopilot):
-    ap, gcs = autopilot()
-    assert command(gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1e5) == 0
-    gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
-    t0 = time.monotonic()
-    n = 0
-    while time.monotonic() - t0 < 1.0:
-        if gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5) is not None:
+def count(gcs, kind, seconds):
+    t0, n = time.monotonic(), 0
+    while time.monotonic() - t0 < seconds:
+        if gcs.recv_match(type=kind, blocking=True, timeout=0.3) is not None:
             n += 1
-    assert 8 <= n <= 12
-    hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+    return n
+
+
+def test_heartbeat_rate_is_fixed_as_on_px4(autopilot):
+    """PX4 refuses SET_MESSAGE_INTERVAL for HEARTBEAT: it stays at 1 Hz."""
+    ap, gcs = autopilot()
+    assert command(gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1e5) \
+        == mavlink.MAV_RESULT_FAILED
+    assert count(gcs, "HEARTBEAT", 2.0) <= 3
+    hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
     assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert (hb.custom_mode >> 16) & 0xFF == 4 and (hb.custom_mode >> 24) & 0xFF == 3  # AUTO.LOITER
+
+
+def test_heartbeat_rate_follows_set_message_interval_where_settable(autopilot):
+    ap, gcs = autopilot(autopilot={"heartbeat_rate_settable": True})
+    assert command(gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 1e5) == 0
+    gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=2)
+    assert 8 <= count(gcs, "HEARTBEAT", 1.0) <= 12
+
+
+def test_current_mode_reports_a_mode_change_at_once(autopilot):
+    """PX4 sends CURRENT_MODE when its status changes, at the rate asked for: the way to see a
+    pilot's mode change well before the next 1 Hz heartbeat."""
+    ap, gcs = autopilot()
+    assert command(gcs, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_CURRENT_MODE, 5e4) == 0
+    assert gcs.recv_match(type="CURRENT_MODE", blocking=True, timeout=2) is not None
+    # Unchanged, it comes at about 2 Hz, not at the 20 Hz asked for.
+    assert count(gcs, "CURRENT_MODE", 2.0) <= 6
+    gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.0:
+        msg = gcs.recv_match(type="CURRENT_MODE", blocking=True, timeout=0.5)
+        if msg is not None and (msg.custom_mode >> 16) & 0xFF == 4 and (msg.custom_mode >> 24) & 0xFF == 6:
+            break
+    else:
+        raise AssertionError("no CURRENT_MODE with AUTO.LAND")
+    assert time.monotonic() - t0 < 0.15
+
+
+def test_px4_land_detector_needs_a_commanded_descent(autopilot):
+    """On the ground with a slow or no descent commanded (as when a landing pauses for a gust),
+    PX4 declares nothing: ground contact needs >= 1.1 x LNDMC_Z_VEL_MAX down and low thrust,
+    which comes from winding the velocity loop down against the ground."""
+    ap, gcs = autopilot(height=0.6, autopilot={"auto_disarm_s": 0.5})
+
+    def stream(vd, seconds):
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            setpoint(gcs, vd=vd)
+            time.sleep(0.05)
+
+    stream(0.3, 0.2)
+    assert set_offboard(gcs) == mavlink.MAV_RESULT_ACCEPTED
+    stream(0.3, 2.5)  # down at 0.3 m/s: on the ground after ~2 s
+    assert ap.vehicle.s.on_ground
+    stream(0.2, 2.0)  # pressing down at less than 0.275 m/s: no ground contact for PX4
+    assert not ap.landed and ap.armed
+    stream(0.0, 1.0)
+    assert not ap.landed and ap.armed
+    t0 = time.monotonic()
+    while ap.armed and time.monotonic() - t0 < 4.0:
+        setpoint(gcs, vd=0.8)
+        time.sleep(0.05)
+    assert not ap.armed
+    # Landed 1 s (LNDMC_TRIG_TIME) after ground contact, then disarmed after COM_DISARM_LAND.
+    assert 1.2 <= time.monotonic() - t0 <= 2.5
+
+
+def test_autopilot_clock_runs_at_its_own_rate(autopilot):
+    """PX4's lockstep SITL clock runs slower than the wall clock on a loaded machine."""
+    ap, gcs = autopilot(autopilot={"clock_rate": 0.9, "clock_offset_s": 100.0})
+    first = gcs.recv_match(type="ATTITUDE", blocking=True, timeout=2)
+    t0 = time.monotonic()
+    time.sleep(2.0)
+    while (msg := gcs.recv_match(type="ATTITUDE", blocking=False)) is not None:
+        last, t1 = msg, time.monotonic()
+    assert first.time_boot_ms >= 100_000
+    rate = (last.time_boot_ms - first.time_boot_ms) * 1e-3 / (t1 - t0)
+    assert 0.85 < rate < 0.95
 
 
 def test_telemetry_reports_biased_gps_position(autopilot):
@@ -158,3 +230,41 @@ def test_a_device_that_fails_to_start_ends_the_simulation_with_its_error_and_no_
         asyncio.run(run.simulate(demo_mission, scenario, path))
     (vehicle,) = launched
     assert not vehicle.started and not vehicle._proc.is_alive()
+
+
+def test_estimator_error_wanders_as_px4s_ekf_did_on_sih():
+    """PX4 EKF2 against SIH's truth (sitl/px4, demo mission, 2026-12-20): the horizontal error
+    changed by 1.3 cm (rms) over 0.1 s, 11 cm over 1 s, 32 cm over 5 s and 40 cm over 10 s; the
+    vertical by 0.9, 9, 33 and 50 cm. The px4_sitl scenario's estimator must do the same, and
+    its velocity error must go with it (an EKF's position drifts at its velocity error)."""
+    import numpy as np
+
+    from sitl.physics import GpsErrorModel
+    from sitl.scenario import load_scenario
+
+    scenario, _ = load_scenario("px4_sitl")
+    model = GpsErrorModel(scenario.gps, np.random.default_rng(4))
+    dt, every = 0.005, 4
+    err, vel = [], []
+    for i in range(int(900 / dt)):
+        e = model.step(dt)
+        if i % every == 0:
+            err.append(e.copy())
+            vel.append(model.velocity_error.copy())
+    err, vel = np.array(err), np.array(vel)
+    step = dt * every
+
+    def rms_change(lag_s, axes):
+        k = int(round(lag_s / step))
+        d = err[k:, axes] - err[:-k, axes]
+        return float(np.sqrt((d ** 2).sum(axis=1).mean()))
+
+    for lag, horizontal, vertical in ((0.1, 0.013, 0.009), (1.0, 0.107, 0.089), (5.0, 0.323, 0.328), (10.0, 0.401, 0.505)):
+        assert abs(rms_change(lag, [0, 1]) - horizontal) < 0.35 * horizontal, lag
+        assert abs(rms_change(lag, [2]) - vertical) < 0.35 * vertical, lag
+    # The velocity error is the position error's rate.
+    drift = np.cumsum(vel[:, :2], axis=0) * step
+    k = int(1.0 / step)
+    moved = err[k:, :2] - err[:-k, :2]
+    integrated = drift[k:] - drift[:-k]
+    assert np.sqrt(((moved - integrated) ** 2).sum(axis=1).mean()) < 0.02
