@@ -400,7 +400,8 @@ class TrafficConfig(Strict):
     """Listen for ADSB_VEHICLE reports and hold the descent while another aircraft is near the pad."""
     url: str | None = None
     """pymavlink URL to hear the reports on (e.g. udpin:0.0.0.0:14590, where the ground node or
-    mavlink-router sends them); default: beside a udpout:// MAVSDK URL (the traffic the autopilot streams: its ADS-B receiver's, or forwarded)."""
+    mavlink-router sends them); default: beside a udpout:// MAVSDK URL (the traffic the autopilot streams: its ADS-B receiver's, or forwarded). Not
+    MAVSDK's own connection: it passes on only the autopilot's messages."""
     radius_m: PositiveFloat = 10.0
     """An aircraft inside this horizontal distance of the pad centre ..."""
     ceiling_m: PositiveFloat = 40.0
@@ -486,7 +487,12 @@ class LinkConfig(Strict):
     setpoint_rate_hz: Annotated[float, Field(ge=20, le=100)] = 50.0
     """Rate of the velocity setpoints sent in OFFBOARD (PX4 needs more than 2 Hz)."""
     heartbeat_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
-    """Asked of the autopilot so that a pilot's mode change is seen within ~0.1 s."""
+    """Asked of the autopilot (HEARTBEAT, and CURRENT_MODE on PX4, which keeps HEARTBEAT at 1 Hz)
+    so that a pilot's mode change is seen within ~0.1 s."""
+    position_smoothing_s: NonNegFloat = 10.0
+    """Time constant with which the landing's position follows the autopilot's estimate, between
+    which it integrates the autopilot's velocity: PX4's EKF position wanders by decimetres within
+    seconds on GPS, its velocity does not. 0: the autopilot's position as it comes."""
     connect_timeout_s: PositiveFloat = 15.0
     """Give up if the autopilot is not heard within this time."""
     lost_timeout_s: PositiveFloat = 10.0
@@ -509,7 +515,7 @@ class TriggerConfig(Strict):
     """The MAV_CMD that starts the landing with when: command (default MAV_CMD_USER_1)."""
     command_url: str | None = None
     """pymavlink URL on which ground-station commands reach the companion; default: beside a
-    udpout:// MAVSDK URL (the autopilot routes them)."""
+    udpout:// MAVSDK URL (the autopilot routes them; MAVSDK's own connection passes on only the autopilot's messages)."""
     within_m: PositiveFloat = 60.0
     """With when: rtl, take over once the vehicle is this close (horizontally) to the pad."""
 
@@ -524,7 +530,7 @@ class LandingTargetConfig(Strict):
     """LANDING_TARGET rate (the MAVLink landing-target service asks for 10 to 50 Hz)."""
     url: str | None = None
     """pymavlink URL of a second connection to the autopilot for LANDING_TARGET (e.g.
-    udpout:192.168.1.10:14541 through mavlink-router); default: beside a udpout:// MAVSDK URL."""
+    udpout:192.168.1.10:14541 through mavlink-router); default: MAVSDK's own connection (PX4 answers only the first client on each UDP port)."""
 
 
 class Mission(Strict):

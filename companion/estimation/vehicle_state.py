@@ -69,6 +69,36 @@ class TimeSeries:
         return (1 - a) * v0 + a * v1
 
 
+class SmoothedPosition:
+    """The autopilot's position estimate with its fast wander taken out: its velocity
+    integrated, pulled toward its position with a time constant of tau_s.
+
+    PX4's EKF on GPS wandered 12-22 cm (median) and up to 0.7 m from the truth within seconds in
+    SITL, while its velocity stayed smooth. The landing measures the pad relative to the
+    vehicle, so what matters is that the frame does not jump between a frame and the setpoint
+    that follows it; over minutes it still follows the autopilot's (the mission's pad and the
+    GPS return are in that frame)."""
+
+    MAX_GAP_S = 0.5  # a longer silence (an outage): start again from the autopilot's position
+
+    def __init__(self, tau_s: float = 10.0):
+        self.tau_s = tau_s
+        self.value: np.ndarray | None = None
+        self._t = 0.0
+        self._vel = np.zeros(3)
+
+    def update(self, t: float, position, velocity) -> np.ndarray:
+        pos, vel = np.asarray(position, float), np.asarray(velocity, float)
+        dt = t - self._t
+        if self.value is None or not 0.0 <= dt <= self.MAX_GAP_S or not np.all(np.isfinite(self.value)):
+            self.value = pos.copy()
+        else:
+            predicted = self.value + 0.5 * (self._vel + vel) * dt
+            self.value = predicted + (pos - predicted) * min(dt / self.tau_s, 1.0)
+        self._t, self._vel = t, vel
+        return self.value.copy()
+
+
 class StateHistory:
     def __init__(self, horizon_s: float = HISTORY_S):
         self.position = TimeSeries(horizon_s)

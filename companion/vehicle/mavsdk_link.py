@@ -27,12 +27,21 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryA
 from ..config import LinkConfig
 from ..control.centering import VelocitySetpoint
 from ..errors import LinkError
-from ..estimation.vehicle_state import StateHistory
+from ..estimation.vehicle_state import SmoothedPosition, StateHistory
 
 log = logging.getLogger(__name__)
 
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAVLINK_MSG_ID_HEARTBEAT = 0
+MAVLINK_MSG_ID_CURRENT_MODE = 436
+MAV_AUTOPILOT_PX4 = 12
+# PX4 custom modes (main, sub) by MAVSDK's FlightMode names; CURRENT_MODE carries them. PX4's
+# PRECLAND has no FlightMode name: it reads as UNKNOWN, as MAVSDK's telemetry says.
+PX4_MODE_NAMES = {
+    (1, 0): "MANUAL", (2, 0): "ALTCTL", (3, 0): "POSCTL", (4, 1): "READY", (4, 2): "TAKEOFF", (4, 3): "HOLD",
+    (4, 4): "MISSION", (4, 5): "RETURN_TO_LAUNCH", (4, 6): "LAND", (4, 8): "FOLLOW_ME", (5, 0): "ACRO",
+    (6, 0): "OFFBOARD", (7, 0): "STABILIZED",
+}
 OFFBOARD_CONFIRM_TIMEOUT_S = 2.0
 STATUSTEXT_MAX_CHARS = 50
 # PX4's offboard-loss failsafe actions (COM_OBL_RC_ACT). A switch to one of them is the failsafe only
@@ -77,6 +86,8 @@ class Telemetry:
     absolute_altitude_m: float = math.nan
     global_t: float = -math.inf
     position_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    """The landing's position: the autopilot's, smoothed (LinkConfig.position_smoothing_s)."""
+    autopilot_position_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     velocity_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     local_t: float = -math.inf
     yaw: float = math.nan
@@ -122,6 +133,9 @@ class MavsdkLink:
         self.last_heard_t = time.monotonic()
         self.outage_ended_t = -math.inf
         self.failsafe_text_t = -math.inf
+        self._px4 = False  # CURRENT_MODE is read as PX4's custom modes only
+        self._smoothing = SmoothedPosition(cfg.position_smoothing_s) if cfg.position_smoothing_s > 0 else None
+        self._heard_any = False
 
     # ------------------------------------------------------------------ connection
 
@@ -149,22 +163,35 @@ class MavsdkLink:
         self._watch(self._telemetry.subscribe_distance_sensor(), self._on_distance)
         self._watch(self._system.is_connected_state(), self._on_connected)
         self._watch(self._direct.subscribe_message("HEARTBEAT"), self._on_heartbeat)
+        self._watch(self._direct.subscribe_message("CURRENT_MODE"), self._on_current_mode)
         self._watch(self._telemetry.subscribe_status_text(), self._on_status_text)
-        await self._request_heartbeat_rate(self.cfg.heartbeat_rate_hz)
+        await self._request_mode_reports(self.cfg.heartbeat_rate_hz)
 
-    async def _request_heartbeat_rate(self, hz: float) -> None:
-        # Mode changes reach us by HEARTBEAT; PX4 sends it at 1 Hz unless asked for more.
-        fields = {
-            "target_system": 1, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
-            "param1": MAVLINK_MSG_ID_HEARTBEAT, "param2": 1e6 / hz, "param3": 0, "param4": 0, "param5": 0,
-            "param6": 0, "param7": 0,
-        }
-        msg = MavlinkMessage(message_name="COMMAND_LONG", system_id=0, component_id=0, target_system_id=1,
-                             target_component_id=1, fields_json=json.dumps(fields))
-        try:
-            await self._direct.send_message(msg)
-        except Exception as exc:  # not fatal: mode changes are then seen within ~1 s
-            log.warning("could not request heartbeat rate: %s", exc)
+    async def _request_mode_reports(self, hz: float) -> None:
+        """Mode changes reach MAVSDK by HEARTBEAT, at 1 Hz on PX4, which refuses a faster
+        HEARTBEAT. PX4 (v1.15+) also sends CURRENT_MODE whenever its status changes, at the rate
+        asked for: both are asked for, and whichever comes first counts."""
+        for msg_id in (MAVLINK_MSG_ID_HEARTBEAT, MAVLINK_MSG_ID_CURRENT_MODE):
+            fields = {
+                "target_system": 1, "target_component": 1, "command": MAV_CMD_SET_MESSAGE_INTERVAL, "confirmation": 0,
+                "param1": msg_id, "param2": 1e6 / hz, "param3": 0, "param4": 0, "param5": 0, "param6": 0, "param7": 0,
+            }
+            msg = MavlinkMessage(message_name="COMMAND_LONG", system_id=0, component_id=0, target_system_id=1,
+                                 target_component_id=1, fields_json=json.dumps(fields))
+            try:
+                await self._direct.send_message(msg)
+            except Exception as exc:  # not fatal: mode changes are then seen within ~1 s
+                log.warning("could not request mode reports (message %d): %s", msg_id, exc)
+
+    def direct_connection(self, receive: tuple[str, ...], component_id: int):
+        """A side link's connection carried by this link's own (see mavlink2.DirectConnection)."""
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+        from .mavlink2 import DirectConnection
+
+        if self._system is None:
+            raise LinkError("the MAVSDK link is not connected")
+        return DirectConnection(MavlinkDirect(self._system._system), receive, component_id)
 
     def _watch(self, gen, handler) -> None:
         async def pump():
@@ -218,6 +245,17 @@ class MavsdkLink:
     def _on_mode(self, mode) -> None:
         self._heard()
         name = FlightMode(mode).name if not isinstance(mode, FlightMode) else mode.name
+        self._mode_is(name)
+
+    def _on_current_mode(self, msg) -> None:
+        if msg.component_id != 1 or not self._px4:
+            return
+        custom = int(json.loads(msg.fields_json).get("custom_mode", 0))
+        name = PX4_MODE_NAMES.get(((custom >> 16) & 0xFF, (custom >> 24) & 0xFF), "UNKNOWN")
+        if name != self.telemetry.flight_mode:
+            self._mode_is(name)
+
+    def _mode_is(self, name: str) -> None:
         t = self.telemetry
         t.flight_mode, t.mode_t = name, time.monotonic()
         if not self._in_control:
@@ -257,6 +295,7 @@ class MavsdkLink:
         fields = json.loads(msg.fields_json)
         now = time.monotonic()
         t = self.telemetry
+        self._px4 = int(fields.get("autopilot", 0)) == MAV_AUTOPILOT_PX4
         t.system_status, t.heartbeat_t = int(fields.get("system_status", 0)), now
         self._confirm_failsafe(now)
 
@@ -270,7 +309,9 @@ class MavsdkLink:
     def _heard(self) -> None:
         """Every message from the autopilot: notes the end of an outage (a silence > OUTAGE_S)."""
         now = time.monotonic()
-        if now - self.last_heard_t > OUTAGE_S:
+        if not self._heard_any:  # the first message after connecting ends no outage
+            self._heard_any = True
+        elif now - self.last_heard_t > OUTAGE_S:
             self.outage_ended_t = now
             log.warning("link back after %.1f s of silence", now - self.last_heard_t)
         self.last_heard_t = now
@@ -297,8 +338,12 @@ class MavsdkLink:
         self._heard()
         now = time.monotonic()
         pos = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
+        vel = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
+        self.telemetry.autopilot_position_ned = pos
+        if self._smoothing is not None:
+            pos = tuple(float(x) for x in self._smoothing.update(now, pos, vel))
         self.telemetry.position_ned = pos
-        self.telemetry.velocity_ned = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
+        self.telemetry.velocity_ned = vel
         self.telemetry.local_t = now
         self.history.add_position(now, pos)
 
