@@ -49,6 +49,19 @@ TRIGGER_POLL_S = 0.1
 # does not report a landed state): this close to the pad and not moving vertically.
 CONTACT_HEIGHT_M = 0.1
 CONTACT_VERTICAL_SPEED_M_S = 0.1
+# Contact in the final descent: commanded down, yet not descending, for this long. The height
+# estimate cannot tell (PX4's EKF height was up to a metre off near the ground in SITL, and a
+# vehicle need not have a rangefinder); the vehicle's own vertical speed can. After contact the descent setpoint
+# stays on, level, with nothing sideways: PX4's land detector needs a commanded descent of at
+# least 1.1 x LNDMC_Z_VEL_MAX (0.28 m/s by default), no vertical movement and low thrust, which
+# its velocity loop reaches by winding down against the ground.
+CONTACT_STALL_S = 0.3
+CONTACT_STALL_SPEED_M_S = 0.25  # PX4's LNDMC_Z_VEL_MAX: slower than this is "no vertical movement"
+TOUCHDOWN_MIN_DESCENT_S = 0.3
+TOUCHDOWN_LATE_S = 0.5  # past the time the commit height takes at the touchdown speed, plus this
+# The autopilot should declare the landing within about LNDMC_TRIG_TIME (1 s) of contact; if it
+# has not after this, its LAND mode finishes on the ground (not a blind landing: we are down).
+CONTACT_HANDOVER_S = 5.0
 # The landing error the companion reports is its own estimate (pad estimate against its own
 # position), not the truth; these make it one not to trust in the flight record.
 ESTIMATE_DOUBT_NIS = 9.0  # median normalised innovation; ~2.4 when measurements agree
@@ -142,6 +155,11 @@ class _Context:
     hold_position: np.ndarray | None = None
     target: np.ndarray | None = None
     heading_seen_t: float | None = None  # align_yaw: when the pad's heading was first known
+    stalled_since: float | None = None  # touchdown: commanded down but not descending, since
+    contact_t: float | None = None  # touchdown: ground contact seen in the vehicle's own state
+    descended_s: float = 0.0  # touchdown: time spent descending (not paused)
+    tick_t: float | None = None  # touchdown: the previous tick
+    commit_height_m: float = 0.0  # touchdown: the height it committed at
 
 
 class LandingStateMachine:
@@ -184,6 +202,7 @@ class LandingStateMachine:
         }
         self.link_lost_from: Phase | None = None
         self.landing_estimate: dict = {}  # estimate_landing() at touchdown
+        self.last_setpoint: VelocitySetpoint | None = None
 
     # ------------------------------------------------------------------ helpers
 
@@ -222,6 +241,7 @@ class LandingStateMachine:
             h = h * v.max_horizontal_speed_m_s / n
         vd = float(np.clip(vel[2], -v.max_climb_speed_m_s, v.max_descent_speed_m_s))
         sp = VelocitySetpoint(float(h[0]), float(h[1]), vd, float(yaw_deg))
+        self.last_setpoint = sp
         await self.link.send(sp)
         if self.recorder is not None:
             self.recorder.control(self.phase.value, self.position(), sp, self.pipeline.estimate)
@@ -324,7 +344,9 @@ class LandingStateMachine:
         return True
 
     async def switch_to_touchdown(self, reason: str) -> bool:
+        height = self.height_above_pad()
         self._enter(Phase.TOUCHDOWN, reason)
+        self.ctx.commit_height_m = max(height, 0.0)
         return True
 
     def estimate_landing(self) -> dict:
@@ -564,6 +586,10 @@ class LandingStateMachine:
                 return
         # No recent evidence that the pad is clear pauses the descent (the hold follows if it lasts).
         vz = self.centering.descent_speed(height) if (centred and certain and recent and verdict.clear) else 0.0
+        if height < self.m.touchdown.commit_height_m:
+            # Below the commit height and not committed: wait there, centring, until the commit
+            # rule holds; lower down the camera loses the pad (and the phase timeout still applies).
+            vz = min(vz, 0.0)
         await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
 
     async def run_state_safety_hold(self) -> None:
@@ -615,13 +641,65 @@ class LandingStateMachine:
             # Something seen on the pad in the last half metre still counts: climb out.
             await self.switch_to_safety_hold(verdict.reason)
             return
+        speed = self.m.touchdown.speed_m_s
+        if self._ground_contact():
+            if self.now() - self.ctx.contact_t > CONTACT_HANDOVER_S:
+                await self.switch_to_landed_on_contact()
+                return
+            # On the ground: keep pressing down, nothing sideways, so the autopilot's land
+            # detector sees a commanded descent that does not happen.
+            await self.send(np.array([0.0, 0.0, speed]), self.pad_heading_deg())
+            return
         error = est.position_ned[:2] - pos[:2]
         vel_h = self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned)
         # A gust that pushes the vehicle well off the pad pauses the final descent until it is
-        # back (below the pause height the legs are all but down: finish).
-        pause = height > TOUCHDOWN_NO_PAUSE_BELOW_M and not self.centering.inside_cone(error, height)
-        vz = 0.0 if pause else self.m.touchdown.speed_m_s
+        # back. Not once it has descended for longer than the commit height takes: by then the
+        # legs are all but down, and the height estimate (the autopilot's, blind) cannot tell.
+        due_down = self.ctx.descended_s > self.ctx.commit_height_m / speed + TOUCHDOWN_LATE_S
+        pause = (not due_down and height > TOUCHDOWN_NO_PAUSE_BELOW_M
+                 and not self.centering.inside_cone(error, height))
+        if due_down:
+            vel_h = np.zeros(2)  # nothing sideways on legs that may be down (it would slide)
+        vz = 0.0 if pause else speed
+        now = self.now()
+        if vz > 0.0 and self.ctx.tick_t is not None:
+            self.ctx.descended_s += min(now - self.ctx.tick_t, 0.1)
+        self.ctx.tick_t = now
         await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
+
+    def _ground_contact(self) -> bool:
+        """Whether the vehicle is on the ground by its own state: told to descend, it has been
+        slower than PX4's own 'no vertical movement' bound for CONTACT_STALL_S (a pause for a
+        gust does not count: it tells the vehicle not to descend)."""
+        c = self.ctx
+        if c.contact_t is not None:
+            return True
+        now = self.now()
+        last = self.last_setpoint
+        told_down = last is not None and last.down_m_s >= 0.5 * self.m.touchdown.speed_m_s
+        vz = float(self.link.telemetry.velocity_ned[2])
+        if c.descended_s < TOUCHDOWN_MIN_DESCENT_S or not told_down or abs(vz) > CONTACT_STALL_SPEED_M_S:
+            c.stalled_since = None
+            return False
+        c.stalled_since = c.stalled_since or now
+        if now - c.stalled_since < CONTACT_STALL_S:
+            return False
+        c.contact_t = now
+        log.info("ground contact: commanded down at %.2f m/s, vertical speed %.2f m/s", last.down_m_s, vz)
+        return True
+
+    async def switch_to_landed_on_contact(self) -> bool:
+        """On the pad by contact, but the autopilot has not declared the landing: its LAND mode
+        finishes it on the ground (and disarms), rather than the companion disarming in the air
+        by mistake."""
+        self.landing_estimate = self.estimate_landing()
+        self._enter(Phase.LANDED, f"ground contact for {CONTACT_HANDOVER_S:.0f} s, the autopilot has not declared the "
+                                  f"landing: LAND finishes it; {self.where_it_came_down(self.landing_estimate)}", "warning")
+        try:
+            await self.link.hand_over("LAND")
+        except Exception as exc:
+            log.error("LAND refused on the ground (%s): the autopilot's offboard-loss failsafe will act", exc)
+        return True
 
     # ------------------------------------------------------------------ main loop
 
@@ -695,6 +773,8 @@ class LandingStateMachine:
         from ..vehicle.landing_target import pymavlink_url
 
         trig = self.m.trigger
+        # The ground station is another MAVLink system: MAVSDK's connection to the autopilot does
+        # not pass its messages on, so this needs a connection of its own.
         url = trig.command_url or pymavlink_url(self.link.url)
         if url is None:
             self._enter(Phase.ABORTED, "trigger.when: command needs trigger.command_url for this MAVSDK URL", "error")
