@@ -122,7 +122,11 @@ def check_side_connections(loaded: LoadedMission, connect_url: str) -> None:
         wanted.append(("trigger.command_url", m.trigger.command_url))
     for field, url in wanted:
         if url is None:
-            if pymavlink_url(connect_url) is None:
+            # LANDING_TARGET goes through MAVSDK's own connection. Traffic and ground-station
+            # commands come from other systems (an observer node, a ground station), which
+            # MAVSDK's connection to the autopilot does not pass on: they need a URL, or a
+            # second client beside a udpout:// one (not on PX4, which answers one per port).
+            if field != "landing_target.url" and pymavlink_url(connect_url) is None:
                 raise ConfigError(loaded.path, field, None, "needed unless --connect is a udpout:// URL", has_value=False)
             continue
         problem = url_problem(url, "pymavlink")

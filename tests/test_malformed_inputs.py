@@ -165,8 +165,6 @@ CASES = {
         "safety: {obstacles: {labels: %s}}\n" % write(t, "labels.txt", NOT_UTF8_LABELS))), VIDEO, "97"], ["m.yaml", "safety.obstacles.labels", "labels.txt", "UTF-8"]),
     "run: traffic without a URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text("safety: {traffic: {enabled: true}}\n")),
                                               "--connect", "udpin://127.0.0.1:{port}", VIDEO, "97"], ["m.yaml", "safety.traffic.url"]),
-    "run: landing_target without a URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text("control: landing_target\n")),
-                                                     "--connect", "udpin://127.0.0.1:{port}", VIDEO, "97"], ["m.yaml", "landing_target.url"]),
     "run: command trigger without a URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text("trigger: {when: command}\n")),
                                                       "--connect", "udpin://127.0.0.1:{port}", VIDEO, "97"], ["m.yaml", "trigger.command_url"]),
     "run: malformed traffic URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text(

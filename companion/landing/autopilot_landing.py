@@ -18,7 +18,7 @@ import asyncio
 import logging
 import time
 
-from ..vehicle.landing_target import LandingTargetLink, pymavlink_url
+from ..vehicle.landing_target import LandingTargetLink
 from .phases import TERMINAL, LandingResult, LandingStateMachine, Phase
 
 log = logging.getLogger("companion.landing")
@@ -32,10 +32,7 @@ class AutopilotLandingMachine(LandingStateMachine):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         cfg = self.m.landing_target
-        url = cfg.url or pymavlink_url(self.link.url)
-        if url is None:
-            raise ValueError("control: landing_target needs landing_target.url for a MAVSDK URL that is not udpout://")
-        self.target_link = LandingTargetLink(url, cfg.dialect)
+        self.target_link = LandingTargetLink(cfg.url, cfg.dialect, link=self.link)
         self.expected_mode: str | None = None
         self.expected_since = 0.0
         self.landing_mode = "PRECLAND" if cfg.dialect == "px4" else "LAND"
@@ -56,11 +53,17 @@ class AutopilotLandingMachine(LandingStateMachine):
         return mode if mode != self.expected_mode else None
 
     def _stream_target(self) -> None:
-        est = self.fresh_estimate(self.m.descent.max_estimate_age_s)
-        pose = self.link.history.pose_at(time.monotonic())
+        d = self.m.descent
+        # In the last metre the pad leaves the view; it does not move, so the estimate goes on
+        # being sent for blind_estimate_max_age_s: PX4's precland wants a target less than 0.5 s
+        # old near the ground ("Lost landing target") and would otherwise land where it is.
+        blind = self.height_above_pad() < d.blind_below_height_m
+        est = self.fresh_estimate(d.blind_estimate_max_age_s if blind else d.max_estimate_age_s)
+        now = time.monotonic()
+        pose = self.link.history.pose_at(now)
         if est is None or pose is None:
-            return  # no fresh pad: say nothing (the autopilot's own timeout applies)
-        self.target_link.send_target(est.position_ned, est.heading, pose, est.last_measurement_t)
+            return  # no usable pad: say nothing (the autopilot's own timeout applies)
+        self.target_link.send_target(est.position_ned, est.heading, pose, now)
 
     # ------------------------------------------------------------------ switch_to_state_*
 

@@ -14,7 +14,7 @@ import time
 from dataclasses import dataclass
 
 from ..errors import LinkError
-from .mavlink2 import BackgroundLink, mavlink, mavutil
+from .mavlink2 import BackgroundLink, mavlink, mavutil, open_side_connection
 
 log = logging.getLogger(__name__)
 
@@ -98,8 +98,9 @@ class AdsbPublisher:
 class TrafficListener(BackgroundLink):
     """Keeps the latest ADSB_VEHICLE per ICAO address heard on one connection (a thread)."""
 
-    def __init__(self, url: str, system_id: int = 1, component_id: int = 196):
+    def __init__(self, url: str | None, system_id: int = 1, component_id: int = 196, link=None):
         self.url = url
+        self.link = link
         self.system_id = system_id
         self.component_id = component_id
         self.conn = None
@@ -110,7 +111,7 @@ class TrafficListener(BackgroundLink):
         self._thread: threading.Thread | None = None
 
     def open(self) -> "TrafficListener":
-        self.conn = open_connection(self.url, self.system_id, self.component_id, "traffic")
+        self.conn = open_side_connection(self.url, self.link, self.component_id, "traffic", ("ADSB_VEHICLE",))
         self._thread = threading.Thread(target=self._run, name="traffic", daemon=True)
         self._thread.start()
         return self
@@ -119,7 +120,7 @@ class TrafficListener(BackgroundLink):
         next_hb = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
-            if now >= next_hb and self.url.startswith("udpout"):  # tells a udpin peer where to send
+            if now >= next_hb and self.url is not None and self.url.startswith("udpout"):  # tells a udpin peer where to send
                 self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                              mavlink.MAV_STATE_ACTIVE)
                 next_hb = now + HEARTBEAT_PERIOD_S

@@ -12,8 +12,7 @@ import threading
 import time
 
 
-from ..errors import LinkError
-from .mavlink2 import BackgroundLink, mavlink, mavutil
+from .mavlink2 import BackgroundLink, mavlink, open_side_connection
 
 log = logging.getLogger(__name__)
 
@@ -23,7 +22,7 @@ HEARTBEAT_PERIOD_S = 1.0
 
 
 class CommandListener(BackgroundLink):
-    def __init__(self, url: str, command: int, can_accept, system_id: int = 1):
+    def __init__(self, url: str | None, command: int, can_accept, system_id: int = 1, link=None):
         """can_accept(): (True, "") when the landing can start, else (False, why)."""
         self.url = url
         self.command = command
@@ -34,13 +33,10 @@ class CommandListener(BackgroundLink):
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.conn = None
+        self.link = link
 
     def open(self) -> None:
-        try:
-            self.conn = mavutil.mavlink_connection(self.url, source_system=self.system_id,
-                                                   source_component=LISTENER_COMPONENT)
-        except Exception as exc:
-            raise LinkError(f"cannot open the command connection '{self.url}': {exc}") from None
+        self.conn = open_side_connection(self.url, self.link, LISTENER_COMPONENT, "command", ("COMMAND_LONG",))
         self._thread = threading.Thread(target=self._run, name="gcs-commands", daemon=True)
         self._thread.start()
 

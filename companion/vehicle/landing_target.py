@@ -23,7 +23,7 @@ import time
 import numpy as np
 
 from ..errors import LinkError
-from .mavlink2 import BackgroundLink, mavlink, mavutil
+from .mavlink2 import BackgroundLink, mavlink, open_side_connection
 from ..geometry import rot_ned_from_body
 
 log = logging.getLogger(__name__)
@@ -31,6 +31,8 @@ log = logging.getLogger(__name__)
 COMPONENT_ID = 197  # MAV_COMP_ID_ONBOARD_COMPUTER3: MAVSDK's own link uses 195
 HEARTBEAT_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 1.5
+# A body-frame target must be below the vehicle; on the ground a held estimate may not be.
+MIN_LINE_OF_SIGHT_DOWN_M = 0.05
 PX4_MODES = {"HOLD": (4, 3), "LAND": (4, 6), "PRECLAND": (4, 9), "RTL": (4, 5)}
 PX4_MODE_NAMES = {v: k for k, v in PX4_MODES.items()}
 
@@ -68,8 +70,9 @@ def pymavlink_url(mavsdk_url: str) -> str | None:
 
 
 class LandingTargetLink(BackgroundLink):
-    def __init__(self, url: str, dialect: str, system_id: int = 1):
+    def __init__(self, url: str | None, dialect: str, system_id: int = 1, link=None):
         self.url = url
+        self.link = link
         self.dialect = dialect
         self.target_system = 1
         self.conn = None
@@ -81,13 +84,10 @@ class LandingTargetLink(BackgroundLink):
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._boot = time.monotonic()
 
     def open(self) -> None:
-        try:
-            self.conn = mavutil.mavlink_connection(self.url, source_system=self.system_id, source_component=COMPONENT_ID)
-        except Exception as exc:
-            raise LinkError(f"cannot open the LANDING_TARGET connection '{self.url}': {exc}") from None
+        self.conn = open_side_connection(self.url, self.link, COMPONENT_ID, "LANDING_TARGET",
+                                         ("HEARTBEAT", "COMMAND_ACK", "CURRENT_MODE"))
         self._thread = threading.Thread(target=self._run, name="landing-target-rx", daemon=True)
         self._thread.start()
 
@@ -100,21 +100,24 @@ class LandingTargetLink(BackgroundLink):
                     self.conn.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
                                                  mavlink.MAV_STATE_ACTIVE)
                 next_hb = now + HEARTBEAT_PERIOD_S
-            msg = self.conn.recv_match(type=["HEARTBEAT", "COMMAND_ACK"], blocking=True, timeout=0.1)
+            msg = self.conn.recv_match(type=["HEARTBEAT", "COMMAND_ACK", "CURRENT_MODE"], blocking=True, timeout=0.1)
             if msg is None:
                 continue
-            if msg.get_type() == "HEARTBEAT" and msg.get_srcComponent() == 1 and msg.type != mavlink.MAV_TYPE_GCS:
+            kind = msg.get_type()
+            autopilot = msg.get_srcComponent() == 1
+            # PX4 sends HEARTBEAT at 1 Hz only; CURRENT_MODE comes on every change (MavsdkLink asks for it).
+            if autopilot and (kind == "CURRENT_MODE" or kind == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS):
                 main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
                 self.mode = PX4_MODE_NAMES.get((main, sub), f"{main}.{sub}")
                 self.mode_t = time.monotonic()
-            elif msg.get_type() == "COMMAND_ACK":
+            elif kind == "COMMAND_ACK":
                 self._acks[msg.command] = msg.result
 
     def wait_heard(self, timeout_s: float = 5.0) -> None:
         deadline = time.monotonic() + timeout_s
         while self.mode is None:
             if time.monotonic() > deadline:
-                raise LinkError(f"no autopilot heartbeat on the LANDING_TARGET connection '{self.url}'")
+                raise LinkError(f"no autopilot heartbeat on the LANDING_TARGET connection '{self.url or 'MAVSDK'}'")
             time.sleep(0.05)
 
     def set_mode(self, mode: str) -> bool:
@@ -135,8 +138,11 @@ class LandingTargetLink(BackgroundLink):
     def send_target(self, pad_ned: np.ndarray, pad_heading: float, pose, capture_t: float) -> None:
         """One LANDING_TARGET for the pad estimate, in this link's dialect.
 
-        pose: the vehicle's pose now (position NED, roll, pitch, yaw) for the body-frame dialect."""
-        time_usec = int((capture_t - self._boot) * 1e6)
+        pose: the vehicle's pose now (position NED, roll, pitch, yaw) for the body-frame dialect.
+        capture_t: the time the estimate is for, on time.monotonic(): CLOCK_MONOTONIC, the clock
+        MAVSDK's timesync answers with; PX4 stamps the target on arrival until timesync has
+        converged (MavlinkTimesync::sync_stamp), so this is right either way."""
+        time_usec = int(capture_t * 1e6)
         q = [math.cos(pad_heading / 2), 0.0, 0.0, math.sin(pad_heading / 2)]
         kind = mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL
         if self.dialect == "px4":
@@ -145,6 +151,8 @@ class LandingTargetLink(BackgroundLink):
         else:
             rel = np.asarray(pad_ned, float) - np.asarray(pose.position_ned, float)
             body = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw).T @ rel
+            if body[2] <= MIN_LINE_OF_SIGHT_DOWN_M:
+                return  # the estimate has the pad level with the vehicle or above: no line of sight to give
             dist = float(np.linalg.norm(body))
             angle_x = math.atan2(body[1], body[2])  # image right
             angle_y = math.atan2(-body[0], body[2])  # image down (toward the tail)
