@@ -87,6 +87,7 @@ def _companion(*args, timeout=60):
     return subprocess.run([sys.executable, "-m", "companion", *args], capture_output=True, text=True, timeout=timeout, cwd=REPO)
 
 
+@pytest.mark.sim  # the CLI in a subprocess, then a second's listening on the vehicle's socket
 def test_run_with_malformed_mission_exits_2_and_sends_nothing(tmp_path):
     listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     listener.bind(("127.0.0.1", 0))

@@ -29,6 +29,7 @@ def real():
     return items, frames, groups
 
 
+@pytest.mark.sim  # reads all 2157 real frames (the module's fixture)
 def test_labels_are_read_back_at_the_cameras_aspect(real):
     items, frames, _ = real
     assert len(items) == 2157 and all(f.shape == (480, 640, 3) for f in frames[:20])
@@ -40,6 +41,7 @@ def test_labels_are_read_back_at_the_cameras_aspect(real):
     assert 15 < np.median(boxes[:, 2]) < 40
 
 
+@pytest.mark.sim  # reads all 2157 real frames (the module's fixture)
 def test_an_augmented_copy_of_a_moment_is_found_and_another_moment_of_the_same_video_is_not(real):
     """The export's copies (flipped, cropped, rotated) of a training frame are found, and the same
     view with the drone somewhere else (another moment of a fixed camera's video) is not a copy."""
@@ -68,6 +70,7 @@ def test_an_augmented_copy_of_a_moment_is_found_and_another_moment_of_the_same_v
     assert found >= 4
 
 
+@pytest.mark.sim  # reads all 2157 real frames (the module's fixture)
 def test_validation_groups_hold_a_fifth_and_share_no_group_with_training(real):
     _, _, groups = real
     val = dr.choose_val_groups(groups)
@@ -77,6 +80,7 @@ def test_validation_groups_hold_a_fifth_and_share_no_group_with_training(real):
     assert len(set(groups)) > 100  # stretches of video, not the two sites
 
 
+@pytest.mark.sim  # reads all 2157 real frames (the module's fixture)
 def test_painted_out_frame_keeps_its_background_and_loses_the_drone(real):
     items, frames, _ = real
     k = next(i for i, (_, b) in enumerate(items) if len(b) and b[0, 2] > 40)
@@ -101,6 +105,7 @@ def test_recall_is_counted_per_box_size(tmp_path):
     assert labelled == [(12.0, False), (50.0, True)]
 
 
+@pytest.mark.sim  # reads all 2157 real frames (the module's fixture)
 def test_shipped_model_finds_real_drones_it_never_trained_on_and_nothing_once_they_are_painted_out(real):
     """Frames of the validation groups that have no copy in training (as the split leaves them), at
     the observer's operating point (its input, score, NMS and one box per drone)."""

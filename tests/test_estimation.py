@@ -122,6 +122,7 @@ def test_height_choice_prefers_an_agreeing_rangefinder_and_rejects_a_disagreeing
     assert choose_height(5.0, 5.1, 4, 5.0, math.radians(25)).source == "pnp"  # too tilted
 
 
+@pytest.mark.sim  # renders the pad from 2 to 30 m
 def test_similar_triangles_height_within_5_percent_from_2_to_30_m(demo_mission):
     rows = ranging_table(demo_mission, seed=1)
     for r in rows:

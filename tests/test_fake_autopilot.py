@@ -13,6 +13,8 @@ from sitl.autopilot import FakeAutopilot  # noqa: E402
 from sitl.record import FlightRecord  # noqa: E402
 from sitl.scenario import Scenario  # noqa: E402
 
+pytestmark = pytest.mark.sim  # starts the fake autopilot and waits on it in real time
+
 mavlink = mavutil.mavlink
 OFFBOARD = (6, 0)
 VEL_YAW_MASK = 0x9C7

@@ -5,12 +5,15 @@ import socket
 import threading
 import time
 
+import pytest
 from pymavlink import mavutil
 
 from companion.landing.phases import Phase
 from companion.vehicle.gcs_commands import COMPANION_COMPONENT, CommandListener
 
 from .conftest import fly
+
+pytestmark = pytest.mark.sim  # landings triggered by the ground station, flown against the fake autopilot
 
 mavlink = mavutil.mavlink
 MAV_CMD_USER_1 = 31010

@@ -3,10 +3,13 @@ ArUco detector on rendered frames. Each test judges the companion from the autop
 
 
 import numpy as np
+import pytest
 
 from companion.landing.phases import Phase
 
 from .conftest import fly
+
+pytestmark = pytest.mark.sim  # whole landings flown in real time against the fake autopilot
 
 MODE_COMMANDS = {176, 21, 20, 22}  # DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF
 

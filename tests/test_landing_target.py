@@ -11,6 +11,8 @@ from companion.landing.phases import Phase
 
 from .conftest import fly, load_mission_for
 
+pytestmark = pytest.mark.sim  # the autopilot's precision landing flown in real time against the fake autopilot
+
 MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD = 1, 12
 LANDING_TARGET_TYPE_VISION_FIDUCIAL = 2
 

@@ -12,6 +12,8 @@ from sitl.scenario import load_scenario
 
 from .conftest import fly, load_mission_for
 
+pytestmark = pytest.mark.sim  # link outages flown in real time against the fake autopilot
+
 MODE_COMMANDS = {176, 21, 20, 22}  # DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF
 
 

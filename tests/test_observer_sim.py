@@ -10,6 +10,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from companion.config import load_mission
 from companion.geometry import ned_to_geodetic
@@ -21,6 +22,8 @@ from sitl.run import simulate
 from sitl.scenario import load_scenario
 
 from .conftest import DEMO_MISSION, REPO
+
+pytestmark = pytest.mark.sim  # the ground node over simulated scenarios, in real time
 
 
 class GroundStation:

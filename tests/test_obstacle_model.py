@@ -70,6 +70,7 @@ def test_bad_model_files_are_clear_errors(tmp_path):
         OnnxDetector(DEFAULT_OBSTACLE_MODEL, labels, input_size=330)
 
 
+@pytest.mark.sim  # renders and times many frames
 def test_bench_command_prints_every_stage(tmp_path):
     import json
     import subprocess

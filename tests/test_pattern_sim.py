@@ -2,12 +2,15 @@
 A-YOLOX model in onnxruntime on rendered frames, from 30 m."""
 
 import numpy as np
+import pytest
 
 from companion.config import load_mission
 from companion.landing.phases import Phase
 
 from .conftest import REPO, fly
 from .test_landing_sim import assert_no_setpoint_gap, report
+
+pytestmark = pytest.mark.sim  # a pattern-pad landing flown in real time against the fake autopilot
 
 PATTERN_MISSION = REPO / "missions" / "pattern.yaml"
 

@@ -160,6 +160,7 @@ def test_refused_offboard_aborts_without_commands(demo_mission):
     assert result.outcome is Phase.ABORTED and "refused OFFBOARD" in result.reason and not link.sent
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 def test_pad_seen_throughout_lands(demo_mission):
     link = FakeLink(start_ned=(0.0, 0.0, -5.0))
     m = mission(demo_mission, approach={"altitude_m": 5.0}, descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
@@ -170,6 +171,7 @@ def test_pad_seen_throughout_lands(demo_mission):
     assert any(t.startswith("PL landed") for t in link.texts)
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 def test_an_unseen_heading_is_searched_by_descending_then_aligned(demo_mission):
     link = FakeLink(start_ned=(0.0, 0.0, -8.0))
     pipe = ScriptedPipeline(heading=math.radians(40.0), heading_from_height=5.0, link=link)
@@ -188,6 +190,7 @@ def test_an_unseen_heading_is_searched_by_descending_then_aligned(demo_mission):
     assert yaws[0] == pytest.approx(0.0) and yaws[-1] == pytest.approx(40.0)
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 def test_target_lost_retries_then_falls_back(demo_mission):
     link = FakeLink(start_ned=(0.0, 0.0, -5.0))
     pipe = ScriptedPipeline()
@@ -305,6 +308,7 @@ def test_a_safety_abort_goes_where_the_mission_says(demo_mission):
     assert result.outcome is Phase.FALLBACK and link.handovers == ["RETURN_TO_LAUNCH"]
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 def test_the_safety_hold_climbs_to_the_safe_height(demo_mission):
     from companion.safety.checker import SafetyVerdict
 
@@ -338,6 +342,7 @@ def test_no_recent_evidence_pauses_the_descent_without_a_hold(demo_mission):
     assert not descending and -link.pos[2] > 3.9
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 def test_something_seen_during_touchdown_climbs_out(demo_mission):
     from companion.safety.checker import SafetyVerdict
 
@@ -357,6 +362,7 @@ def test_something_seen_during_touchdown_climbs_out(demo_mission):
     assert link.telemetry.armed  # never touched down
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 @pytest.mark.parametrize("after_outage", ["resume", "fallback"])
 def test_after_a_link_outage_the_landing_resumes_or_falls_back(demo_mission, after_outage):
     link = FakeLink(start_ned=(0.0, 0.0, -4.0))
@@ -379,6 +385,7 @@ def test_after_a_link_outage_the_landing_resumes_or_falls_back(demo_mission, aft
         assert result.outcome is Phase.FALLBACK and link.handovers == ["HOLD"]
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 def test_a_pilot_mode_seen_after_an_outage_is_never_resumed_over(demo_mission):
     link = FakeLink(start_ned=(0.0, 0.0, -4.0))
     m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"})
@@ -402,6 +409,7 @@ def test_a_pilot_mode_seen_after_an_outage_is_never_resumed_over(demo_mission):
     assert result.outcome is Phase.PILOT_OVERRIDE and link.handovers == []
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 def test_an_internal_failure_after_the_pilots_mode_commands_nothing_over_it(demo_mission):
     """A failure on the companion's side once the pilot has taken the vehicle (here a setpoint
     that raises, as when the offboard plugin is torn down under it) ends in pilot_override: the
@@ -431,6 +439,7 @@ def outage_in(machine, link, phase, seconds):
     machine.on_transition = on_transition
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 @pytest.mark.parametrize("disarmed", [False, True])
 def test_a_touchdown_during_an_outage_is_final(demo_mission, disarmed):
     link = FakeLink(start_ned=(0.0, 0.0, -4.0))
@@ -456,6 +465,7 @@ def test_a_touchdown_during_an_outage_is_final(demo_mission, disarmed):
     assert "from the pad centre by the companion's estimate" in result.transitions[-1].reason
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 @pytest.mark.parametrize("failsafe", [False, True])
 def test_only_a_confirmed_failsafe_is_resumed_after_an_outage(demo_mission, failsafe):
     link = FakeLink(start_ned=(0.0, 0.0, -4.0))
@@ -477,6 +487,7 @@ def test_only_a_confirmed_failsafe_is_resumed_after_an_outage(demo_mission, fail
         assert link.handovers == [] and link.telemetry.flight_mode == "HOLD"
 
 
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 @pytest.mark.parametrize("nis", [2.0, 60.0])
 def test_the_landing_error_is_labelled_as_the_estimate_and_flagged_when_inconsistent(demo_mission, nis):
     import dataclasses

@@ -7,6 +7,7 @@ import sys
 
 import cv2
 import numpy as np
+import pytest
 
 from companion.camera import CameraModel
 from companion.pads import ArucoPadGeometry
@@ -16,6 +17,7 @@ from sitl.scenario import ObstacleWaypoint, SimObstacle
 from .conftest import DEMO_MISSION, REPO
 
 
+@pytest.mark.sim  # renders and replays a descent
 def test_replay_of_an_image_folder_finds_the_pad_and_raises_the_occlusion_alert(tmp_path, demo_mission):
     cam = CameraModel.from_config(demo_mission.camera)
     pad = ArucoPadGeometry.from_config(demo_mission.mission.pad.aruco)

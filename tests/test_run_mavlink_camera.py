@@ -5,11 +5,15 @@ MAVLink (as against PX4 or ArduPilot SITL). The test process judges it by the si
 import subprocess
 import sys
 
+import pytest
+
 from sitl.harness import SimulatedVehicle
 from sitl.host import pin, split_cores
 from sitl.scenario import load_scenario
 
 from .conftest import DEMO_MISSION, REPO
+
+pytestmark = pytest.mark.sim  # `companion run` flown against the fake autopilot over MAVLink
 
 
 def test_run_lands_on_a_simulator_with_nothing_but_mavlink(tmp_path, demo_mission):

@@ -4,11 +4,14 @@ The real MAVSDK against the fake autopilot; judged by the truth (obstacle footpr
 vehicle's true descent rate), never by what the companion believed."""
 
 import numpy as np
+import pytest
 
 from companion.landing.phases import Phase
 
 from .conftest import fly, load_mission_for
 from sitl.safety_study import safety_metrics
+
+pytestmark = pytest.mark.sim  # safety scenarios flown in real time against the fake autopilot
 
 
 def outcome_and_metrics(name, *overrides):

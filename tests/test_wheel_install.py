@@ -23,6 +23,8 @@ import pytest
 
 from .conftest import REPO
 
+pytestmark = pytest.mark.sim  # builds the wheel, installs it in a fresh venv and flies a landing
+
 OPTIONAL = ("skimage", "pycocotools", "matplotlib", "PIL", "tqdm", "torch", "onnx", "sitl")  # none imported by the daemon
 
 DAEMON_CHECK = """
