@@ -20,8 +20,8 @@ from .control.centering import CenteringController
 from .daemon import make_pad_detector
 from .estimation.target import TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import Pose
-from .perception.tiling import TiledDetector
 from .geometry import camera_rotation_in_body, rot_ned_from_body
+from .perception.tiling import TiledDetector
 
 
 @dataclass

@@ -9,7 +9,6 @@ import numpy as np
 
 from .config import CameraConfig
 
-
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-6)
 
 
@@ -22,7 +21,7 @@ class CameraModel:
     _undistort_maps: tuple | None = field(default=None, repr=False)
 
     @classmethod
-    def from_config(cls, cfg: CameraConfig) -> "CameraModel":
+    def from_config(cls, cfg: CameraConfig) -> CameraModel:
         return cls(
             matrix=np.array(cfg.camera_matrix, dtype=np.float64),
             distortion=np.array(cfg.distortion, dtype=np.float64),

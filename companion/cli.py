@@ -731,8 +731,7 @@ def train(exp_name, epochs, threads, resume):
         click.echo(f"error: unknown experiment {exp_name!r} (known: {', '.join(EXPERIMENTS)})", err=True)
         sys.exit(2)
     try:
-        from .training.trainer import ResumeError
-        from .training.trainer import train as run_training
+        from .training.trainer import ResumeError, train as run_training
     except ImportError as exc:
         click.echo(f"error: training needs torch: pip install -e '.[train]' ({exc})", err=True)
         sys.exit(2)
@@ -832,8 +831,7 @@ def _evaluate_drone_models(models, test_dir, threads, score, input_size=None):
     from pathlib import Path
 
     from .files import check_coco_annotations
-    from .training import experiment as E
-    from .training import sky
+    from .training import experiment as E, sky
     from .training.drone_synthetic import CLASSES, FRAME, write_dataset
     from .training.evaluation import evaluate_drone, format_drone_table
 

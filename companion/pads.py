@@ -37,7 +37,7 @@ class ArucoPadGeometry:
     markers: tuple[ArucoMarker, ...]
 
     @classmethod
-    def from_config(cls, cfg: ArucoPadConfig) -> "ArucoPadGeometry":
+    def from_config(cls, cfg: ArucoPadConfig) -> ArucoPadGeometry:
         return cls(cfg.dictionary, cfg.size_m, cfg.markers or default_aruco_markers(cfg.size_m))
 
     @property
@@ -116,7 +116,7 @@ class PatternPadGeometry:
     size_m: float = 1.0
 
     @classmethod
-    def from_config(cls, cfg) -> "PatternPadGeometry":
+    def from_config(cls, cfg) -> PatternPadGeometry:
         return cls(cfg.size_m)
 
     @property

@@ -19,13 +19,18 @@ import numpy as np
 
 from .config import CameraMount, EstimationConfig
 from .estimation.box_tracker import BoxTrack
-from .estimation.ranging import (RANGEFINDER_MAX_AGE_S, HeightChoice, camera_height_similar_triangles, choose_height,
-                                 rangefinder_level_m)
+from .estimation.ground import GroundProjector
+from .estimation.obstacle_tracks import GroundFootprint
+from .estimation.ranging import (
+    RANGEFINDER_MAX_AGE_S,
+    HeightChoice,
+    camera_height_similar_triangles,
+    choose_height,
+    rangefinder_level_m,
+)
 from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, measurement_from_observation
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
-from .estimation.ground import GroundProjector
-from .estimation.obstacle_tracks import GroundFootprint
 from .perception.pad import PadDetector, PadObservation
 from .safety.monitor import PadLook, PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck

@@ -23,8 +23,8 @@ import numpy as np
 from .camera import CameraModel
 from .config import LoadedMission
 from .errors import CompanionError
-from .geometry import wrap_pi
 from .estimation.obstacle_tracks import CONFIRM_WINDOW_S
+from .geometry import wrap_pi
 from .safety.occlusion import CELLS_PER_SIDE
 from .safety.overlap import boxes_overlap
 

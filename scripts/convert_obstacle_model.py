@@ -561,7 +561,9 @@ def decode(outputs: dict, width: int, score_thr: float = 0.35, iou_thr: float = 
         c, sc = cls.argmax(1), cls.max(1)
         keep = sc > score_thr
         b = np.stack([cx - dist[:, 0], cy - dist[:, 1], cx + dist[:, 2], cy + dist[:, 3]], 1)
-        boxes.append(b[keep]); scores.append(sc[keep]); classes.append(c[keep])
+        boxes.append(b[keep])
+        scores.append(sc[keep])
+        classes.append(c[keep])
     boxes, scores, classes = (np.concatenate(a) for a in (boxes, scores, classes))
     def area(b):
         return (b[2] - b[0]) * (b[3] - b[1])

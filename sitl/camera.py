@@ -11,15 +11,14 @@ sees the truth.
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 import threading
 import time
 from collections import deque
+from multiprocessing import shared_memory
 
 import cv2
 import numpy as np
-
-import multiprocessing as mp
-from multiprocessing import shared_memory
 
 from companion.camera import CameraModel
 from companion.config import CameraConfig, CameraMount, PadConfig
@@ -29,8 +28,7 @@ from companion.sensors.frames import FrameSource
 from .harness import SimulatedVehicle, read_truth
 from .obstacles import GroundTruthDetections
 from .render import SceneRenderer, camera_pose
-from .scenario import Scenario
-from .scenario import SimCamera as SimCameraConfig
+from .scenario import Scenario, SimCamera as SimCameraConfig
 
 NOISE_BANK_SIZE = 8
 SLOTS = 3  # frame buffers in shared memory: the writer never touches the one being read
@@ -200,15 +198,15 @@ class SimulatedCamera:
         )
         self.frames = SharedMemoryFrames(self)
 
-    def start(self) -> "SimulatedCamera":
+    def start(self) -> SimulatedCamera:
         return self.launch().wait_started()
 
-    def launch(self) -> "SimulatedCamera":
+    def launch(self) -> SimulatedCamera:
         """Start the process without waiting for it; it may start before the vehicle has."""
         self._proc.start()
         return self
 
-    def wait_started(self) -> "SimulatedCamera":
+    def wait_started(self) -> SimulatedCamera:
         """Until the camera renders: set up, and the vehicle's truth published."""
         if not self._ready.wait(START_TIMEOUT_S):
             self._proc.kill()

@@ -189,7 +189,7 @@ class SimulatedGroundNode:
                                        self._ready))
         self.record: dict | None = None
 
-    def start(self) -> "SimulatedGroundNode":
+    def start(self) -> SimulatedGroundNode:
         self._proc.start()
         if not self._ready.wait(START_TIMEOUT_S):
             self._proc.kill()

@@ -102,15 +102,15 @@ class SimulatedVehicle:
         self.port: int | None = None
         self._record: FlightRecord | None = None
 
-    def start(self) -> "SimulatedVehicle":
+    def start(self) -> SimulatedVehicle:
         return self.launch().wait_started()
 
-    def launch(self) -> "SimulatedVehicle":
+    def launch(self) -> SimulatedVehicle:
         """Start the process without waiting for it (the other devices can start meanwhile)."""
         self._proc.start()
         return self
 
-    def wait_started(self) -> "SimulatedVehicle":
+    def wait_started(self) -> SimulatedVehicle:
         """Until the autopilot listens on its port."""
         if not self._pipe.poll(START_TIMEOUT_S):
             self._proc.kill()

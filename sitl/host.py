@@ -68,7 +68,7 @@ class FreezeWatch:
         self._proc = ctx.Process(target=_watch, args=(cores, self._freezes, self._count, self._stop),
                                  daemon=True, name="freeze-watch")
 
-    def start(self) -> "FreezeWatch":
+    def start(self) -> FreezeWatch:
         self._proc.start()
         return self
 

@@ -112,7 +112,7 @@ async def simulate(loaded: LoadedMission, scenario: Scenario, scenario_path: Pat
         result = await asyncio.wait_for(fly_landing(loaded, link, camera.frames, safety, on_transition, recorder,
                                                     stop_requested, detector), scenario.time_limit_s)
         await asyncio.sleep(SETTLE_AFTER_LANDING_S)
-    except asyncio.TimeoutError:
+    except TimeoutError:
         error = f"scenario time limit of {scenario.time_limit_s:.0f} s reached"
     finally:
         if link is not None:

@@ -104,7 +104,7 @@ def test_run_with_malformed_mission_exits_2_and_sends_nothing(tmp_path):
     while time.monotonic() < deadline:
         try:
             received.append(listener.recv(4096))
-        except socket.timeout:
+        except TimeoutError:
             pass
     assert received == []
 

@@ -11,8 +11,7 @@ import numpy as np
 import pytest
 
 from companion.perception.onnx_models import OnnxDetector
-from companion.training import drone_synthetic as ds
-from companion.training import sky
+from companion.training import drone_synthetic as ds, sky
 from companion.training.evaluation import precision_recall
 from companion.training.experiment import DRONE_INPUT, EXPERIMENTS
 

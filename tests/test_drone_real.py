@@ -126,7 +126,7 @@ def test_shipped_model_finds_real_drones_it_never_trained_on_and_nothing_once_th
         alarms += len(distinct_drones(det.detect(dr.paint_out(frames[k], items[k][1]))))
     # score each frame against its own labels
     tp = fp = fn = 0
-    for n, k in enumerate(picked):
+    for k in picked:
         (x, y, w, h), = items[k][1][:1]
         mine = [f for f in found if f["frame"] == k]
         hit = [f for f in mine if _iou(f["bbox"], (x, y, w, h)) >= 0.5]

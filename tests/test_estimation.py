@@ -10,7 +10,6 @@ from companion.estimation.vehicle_state import StateHistory
 from sitl.ranging_study import ranging_table
 
 
-
 def meas(t, n, e, d=0.0, sigma=0.05, heading=0.3):
     return PadMeasurement(t, np.array([n, e, d]), heading, 10.0, sigma)
 

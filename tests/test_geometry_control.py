@@ -3,11 +3,17 @@ import math
 import numpy as np
 import pytest
 
+from companion.config import DescentConfig, VehicleConfig
 from companion.control.centering import CenteringController, goto_velocity
 from companion.control.pid import Pid
-from companion.config import DescentConfig, VehicleConfig
-from companion.geometry import (camera_rotation_in_body, geodetic_to_ned, ned_to_geodetic, rot_ned_from_body, wrap_pi,
-                                yaw_of)
+from companion.geometry import (
+    camera_rotation_in_body,
+    geodetic_to_ned,
+    ned_to_geodetic,
+    rot_ned_from_body,
+    wrap_pi,
+    yaw_of,
+)
 from companion.landing.phases import square_spiral
 
 

@@ -157,9 +157,7 @@ def _speed_rms_while_centring(out, settle_s=3.0):
 
 
 def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
-    from .conftest import with_settings
-
-    from .conftest import load_mission_for
+    from .conftest import load_mission_for, with_settings
 
     on = fly("latency_150ms")
     report("latency_150ms, compensation on", on)
@@ -169,9 +167,10 @@ def test_camera_latency_is_compensated_and_uncompensated_is_worse(demo_mission):
     cd = [t.t for t in on.result.transitions if t.phase is Phase.TOUCHDOWN][0]
     still = on.record.horizontal_speed_rms(cd - 4.0, cd)
     off_mission = with_settings(load_mission_for("latency_150ms"), estimation={"latency_compensation": False})
+    import asyncio
+
     from sitl.run import simulate
     from sitl.scenario import load_scenario
-    import asyncio
 
     scenario, path = load_scenario("latency_150ms")
     off = asyncio.run(simulate(off_mission, scenario.model_copy(update={"time_limit_s": 12.0}), path))

@@ -162,7 +162,7 @@ CASES = {
     "run: pad model as the obstacle model": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text(
         f"safety: {{obstacles: {{model: {PATTERN_MODEL}, format: yolox}}}}\n")), VIDEO, "97"], ["m.yaml", "safety.obstacles.model", "pattern-ayolox.onnx", "another role"]),
     "run: non-UTF-8 label file": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text(
-        "safety: {obstacles: {labels: %s}}\n" % write(t, "labels.txt", NOT_UTF8_LABELS))), VIDEO, "97"], ["m.yaml", "safety.obstacles.labels", "labels.txt", "UTF-8"]),
+        f"safety: {{obstacles: {{labels: {write(t, 'labels.txt', NOT_UTF8_LABELS)}}}}}\n")), VIDEO, "97"], ["m.yaml", "safety.obstacles.labels", "labels.txt", "UTF-8"]),
     "run: traffic without a URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text("safety: {traffic: {enabled: true}}\n")),
                                               "--connect", "udpin://127.0.0.1:{port}", VIDEO, "97"], ["m.yaml", "safety.traffic.url"]),
     "run: landing_target without a URL": (lambda t: ["run", "--mission", write(t, "m.yaml", mission_text("control: landing_target\n")),

@@ -9,8 +9,13 @@ import pytest
 import skimage
 
 from companion.errors import ModelFileError
-from companion.perception.onnx_models import (DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector,
-                                              letterbox, load_labels)
+from companion.perception.onnx_models import (
+    DEFAULT_OBSTACLE_LABELS,
+    DEFAULT_OBSTACLE_MODEL,
+    OnnxDetector,
+    letterbox,
+    load_labels,
+)
 
 PHOTOS = Path(skimage.__file__).parent / "data"
 

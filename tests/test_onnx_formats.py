@@ -7,8 +7,13 @@ import pytest
 from onnx import TensorProto, helper, numpy_helper
 
 from companion.errors import ModelFileError
-from companion.perception.onnx_models import (NanoDetDecoder, OnnxDetector, UltralyticsDecoder, Yolov5Decoder,
-                                              YoloxDecoder)
+from companion.perception.onnx_models import (
+    NanoDetDecoder,
+    OnnxDetector,
+    UltralyticsDecoder,
+    Yolov5Decoder,
+    YoloxDecoder,
+)
 
 LABELS = ["person", "car", "dog"]
 SIZE = 64

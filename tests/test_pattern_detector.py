@@ -12,7 +12,13 @@ from companion.config import CameraConfig, load_mission
 from companion.geometry import camera_rotation_in_body, rot_ned_from_body
 from companion.pads import PatternPadGeometry
 from companion.perception.pattern_pad import DEFAULT_PATTERN_MODEL, OUTER_FEATURE, PatternPadDetector
-from companion.perception.pattern_positioning import LEVELLED_TOLERANCE, best_pad_box, find_triangle, level_boxes, plausible_pads
+from companion.perception.pattern_positioning import (
+    LEVELLED_TOLERANCE,
+    best_pad_box,
+    find_triangle,
+    level_boxes,
+    plausible_pads,
+)
 from companion.training.synthetic import PadPose, paste_pad, ring_labels
 from sitl.render import SceneRenderer, camera_pose
 

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from companion.landing.phases import Phase
+from sitl.safety_study import safety_metrics
 
 from .conftest import fly, load_mission_for
-from sitl.safety_study import safety_metrics
 
 pytestmark = pytest.mark.sim  # safety scenarios flown in real time against the fake autopilot
 

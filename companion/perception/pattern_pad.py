@@ -25,7 +25,15 @@ from ..camera import CameraModel
 from ..pads import PatternPadGeometry
 from .onnx_models import OnnxDetector
 from .pad import PadObservation, solve_level_pose, solve_planar_pose
-from .pattern_positioning import LEVELLED_TOLERANCE, TRIANGLE_TOLERANCE, Box, best_pad_box, choose_algorithm, find_triangle, level_boxes
+from .pattern_positioning import (
+    LEVELLED_TOLERANCE,
+    TRIANGLE_TOLERANCE,
+    Box,
+    best_pad_box,
+    choose_algorithm,
+    find_triangle,
+    level_boxes,
+)
 
 LABELS = ["pad", "marker"]
 REPO_MODELS = assets.models() / "pad"

@@ -16,7 +16,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, replace
-from functools import lru_cache
+from functools import cache, lru_cache
 from pathlib import Path
 
 import cv2
@@ -73,7 +73,7 @@ class Label:
 # --------------------------------------------------------------------------- backgrounds
 
 
-@lru_cache(maxsize=None)
+@cache
 def _photo(name: str) -> np.ndarray:
     """A background from scikit-image's sample photographs (skimage.data), as 8-bit BGR. The
     same pixels as the files read with OpenCV, except `horse`: skimage.data gives its silhouette

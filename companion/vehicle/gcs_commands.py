@@ -11,7 +11,6 @@ import logging
 import threading
 import time
 
-
 from ..errors import LinkError
 from .mavlink2 import BackgroundLink, mavlink, mavutil
 

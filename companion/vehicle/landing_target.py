@@ -23,8 +23,8 @@ import time
 import numpy as np
 
 from ..errors import LinkError
-from .mavlink2 import BackgroundLink, mavlink, mavutil
 from ..geometry import rot_ned_from_body
+from .mavlink2 import BackgroundLink, mavlink, mavutil
 
 log = logging.getLogger(__name__)
 
