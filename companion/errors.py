@@ -32,3 +32,9 @@ class ModelFileError(CompanionError):
     """A model file is missing, unreadable or does not match what the config expects."""
 
     exit_code = 2
+
+
+class InputError(CompanionError):
+    """An argument names something that is not there or cannot be used (a test set, a model)."""
+
+    exit_code = 2

@@ -12,13 +12,14 @@ import io
 import json
 import statistics
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 
-from ..errors import ModelFileError
+from ..errors import InputError, ModelFileError
 from ..perception.onnx_models import OnnxDetector
 from ..perception.pattern_pad import NMS_IOU as PAD_NMS_IOU
 from .synthetic import CLASSES
@@ -392,3 +393,108 @@ def format_drone_real_table(rows: list[DroneRealRow]) -> str:
                      "AP from pycocotools; P, R and FA as the observer runs the detector (its NMS, then one box per drone), "
                      f"IoU {MATCH_IOU}; latency: median per frame, onnxruntime CPU, this machine")
     return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- `companion eval`
+# The runs behind the verb: the test set (rendered when it is the default one and missing), the
+# models (the ones given, else the task's built ones), the figures and their tables. `say`
+# writes a line of the report, `note` a remark beside it (the verb: stdout and stderr).
+
+
+def evaluate_pad_models(models, test_dir, threads: int, input_size: int | None, say: Callable[[str], None],
+                        note: Callable[[str], None]) -> list[EvalRow]:
+    """`companion eval --task pattern`: the pad detectors' COCO figures (the A-YOLOX paper's Tables 4-5)."""
+    from ..files import check_coco_annotations
+    from .experiment import EXPERIMENTS, STAGES, TEST_DIR, TEST_IMAGES, TEST_SEED
+    from .synthetic import HARD_CONDITIONS, write_dataset
+
+    test = Path(test_dir) if test_dir else TEST_DIR
+    if not (test / "annotations.json").is_file():
+        if test_dir:
+            raise InputError(f"{test / 'annotations.json'}: no COCO test set there")
+        write_dataset(test, TEST_IMAGES, TEST_SEED, HARD_CONDITIONS)
+    check_coco_annotations(test / "annotations.json")
+    if models:
+        named = [(Path(m).stem, Path(m)) for m in models]
+        _require_files([p for _, p in named])
+    else:
+        pattern = [e for e in EXPERIMENTS.values() if e.task == "pattern" and e.name not in STAGES]
+        named = [(e.name, e.output) for e in pattern if e.output.is_file()]
+        for e in pattern:
+            if not e.output.is_file():
+                note(f"note: {e.output} not built yet (companion train --exp {e.name}); left out")
+        if not named:
+            raise InputError("no pad model built")
+    rows = [evaluate(n, p, test, input_size=input_size, threads=threads) for n, p in named]
+    say(f"test set: {test} (held-out seed, harder conditions; 320 px scenes letterboxed into each model's "
+        f"input); detections with NMS at IoU {PAD_NMS_IOU}, as the product's pad detector runs it; GFLOPs at "
+        f"that input; latency: median per 640x480 frame, {threads} threads")
+    say(format_table(rows))
+    return rows
+
+
+def _require_files(paths) -> None:
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise InputError(f"model file not found: {', '.join(missing)}")
+
+
+def evaluate_drone_models(models, test_dir, threads: int, score: float, input_size: int | None,
+                          say: Callable[[str], None], note: Callable[[str], None]) -> list:
+    """`companion eval --task drone`: the layout of the Ghost-YOLOv11n paper's Table 3, float variants and
+    INT8 models; on the default test set, the real frames too (evaluate_drone_real_split)."""
+    from ..files import check_coco_annotations
+    from . import experiment as E, sky
+    from .drone_synthetic import CLASSES as DRONE_CLASSES, FRAME, write_dataset
+
+    test = Path(test_dir) if test_dir else E.DRONE_TEST_DIR
+    if not (test / "annotations.json").is_file():
+        if test_dir:
+            raise InputError(f"{test / 'annotations.json'}: no COCO test set there")
+        write_dataset(test, E.DRONE_TEST_IMAGES, E.DRONE_TEST_SEED, sky.HARD, full_frame=True)
+    check_coco_annotations(test / "annotations.json")
+    if models:
+        named = [(Path(m).stem, Path(m)) for m in models]
+        _require_files([p for _, p in named])
+    else:
+        named = []
+        for e in (E.EXPERIMENTS[n] for n in E.DRONE_EXPERIMENTS):
+            if not e.output.is_file():
+                note(f"note: {e.output} not built yet (companion train --exp {e.name}); left out")
+                continue
+            named.append((e.name, e.output))
+            if e.quantized and e.quantized.is_file():
+                named.append((f"{e.name}-int8", e.quantized))
+        if not named:
+            raise InputError("no drone model built (companion train --exp drone-ghost)")
+    synthetic_input = input_size or E.DRONE_INPUT
+    rows = [evaluate_drone(n, p, test, synthetic_input, FRAME, DRONE_CLASSES, threads, score=score) for n, p in named]
+    say(f"test set: {test} ({len(json.loads((test / 'annotations.json').read_text())['images'])} held-out "
+        f"{FRAME[0]}x{FRAME[1]} frames, seed {E.DRONE_TEST_SEED}, harder sky: sky.HARD)")
+    say(format_drone_table(rows, FRAME, synthetic_input, threads, score))
+    if test_dir:
+        return rows
+    real = evaluate_drone_real_split(named, input_size, threads, say)
+    return [*rows, *real]
+
+
+def evaluate_drone_real_split(named, input_size: int | None, threads: int, say: Callable[[str], None]) -> list:
+    """The real validation split and its drone-free copy: each model at the observer's operating
+    score, the shipped one (else the first) also at the scores around it."""
+    from ..config import DroneDetectorConfig
+    from . import experiment as E
+    from .drone_real import ensure_split
+
+    split = ensure_split(E.DRONE_REAL_DATA, E.DRONE_TEST_DIR.parent)
+    operating = DroneDetectorConfig()
+    size = input_size or operating.input_size
+    rows = []
+    swept = next((n for n, _ in named if n == E.DRONE_SHIPPED), named[0][0])  # the shipped model, else the first
+    for n, p in named:
+        scores = REAL_SCORE_SWEEP if n == swept else (operating.score_threshold,)
+        rows += evaluate_drone_real(n, p, split.val, split.empty, size, tuple({*scores, operating.score_threshold}), threads)
+    say(f"\nreal frames: {split.val} ({split.val_groups} of {split.groups} groups of "
+        f"{E.DRONE_REAL_DATA.relative_to(E.REPO)}); the observer's operating point: input {operating.input_size}, "
+        f"score {operating.score_threshold}")
+    say(format_drone_real_table(rows))
+    return rows
