@@ -66,7 +66,8 @@ def train(exp_name, epochs, threads, resume):
         click.echo(f"error: unknown experiment {exp_name!r} (known: {', '.join(EXPERIMENTS)})", err=True)
         sys.exit(2)
     try:
-        from ..training.trainer import ResumeError, train as run_training
+        from ..training.checkpoint import ResumeError
+        from ..training.trainer import train as run_training
     except ImportError as exc:
         click.echo(f"error: training needs torch: pip install -e '.[train]' ({exc})", err=True)
         sys.exit(2)

@@ -5,7 +5,8 @@ YOLOX keeps it:
 - `sky`, `drone_synthetic`: upward views of multirotors against the sky, and their labels (no torch);
 - `quantize`: INT8 models for the edge (onnx, the `train` extra);
 - `network`: the A-YOLOX-style network (torch, the optional `train` extra);
-- `trainer`: the training loop and the ONNX export;
+- `trainer`: the training loop, over `data` (the datasets and their augmentation), `losses`
+  (SimOTA and YOLOX's loss), `ema`, `checkpoint` (resuming) and `export` (ONNX, provenance);
 - `evaluation`: COCO metrics of an ONNX model on a rendered test set (no torch);
 - `experiment`: the settings of one training run, in one place.
 """
