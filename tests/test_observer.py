@@ -98,7 +98,7 @@ def test_a_drone_cut_by_the_frame_edge_is_not_ranged():
 
 
 def test_a_track_follows_a_drone_that_climbs_and_a_second_drone_gets_its_own_track():
-    from companion.observer.measure import AirMeasurement
+    from companion.estimation.air_tracks import AirMeasurement
 
     tracker = AirTracker(AirTrackingConfig())
     rng = np.random.default_rng(0)

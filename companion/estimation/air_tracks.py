@@ -7,17 +7,36 @@ uncertain, and thin across it, where the bearing is precise, keeps the filter li
 from __future__ import annotations
 
 import itertools
+from dataclasses import dataclass
 
 import numpy as np
 from filterpy.common import Q_discrete_white_noise
 from filterpy.kalman import KalmanFilter
 
 from ..config import AirTrackingConfig
-from ..observer.measure import AirMeasurement
 
 GATE_CHI2 = 16.27  # 3 degrees of freedom, 99.9 %: a measurement further than this starts a new track
 BEARING_SIGMA_RAD = 0.002  # one measurement's angular error (a pixel or two)
 INITIAL_SPEED_SIGMA_M_S = 8.0
+
+
+# what the ground node's ranging (companion/observer/measure.py) gives the tracker
+@dataclass(frozen=True)
+class AirMeasurement:
+    t: float
+    offset_ned: np.ndarray  # camera -> drone centre, metres
+    box: tuple[float, float, float, float]
+    width_px: float  # apparent diameter of the rotor circle
+    from_silhouette: bool  # False: from the detector's box alone (less precise)
+    score: float = 1.0
+
+    @property
+    def range_m(self) -> float:
+        return float(np.linalg.norm(self.offset_ned))
+
+    @property
+    def height_m(self) -> float:
+        return float(-self.offset_ned[2])
 
 
 def measurement_covariance(m: AirMeasurement, range_sigma: float) -> np.ndarray:

@@ -10,12 +10,11 @@ This holds wherever the drone is in the view, for a tilted camera and a distorte
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import cv2
 import numpy as np
 
 from ..camera import CameraModel
+from ..estimation.air_tracks import AirMeasurement
 
 ROI_MARGIN = 0.35  # of the box size, each side: the whole silhouette, and sky around it
 ROI_MARGIN_MIN_PX = 4
@@ -28,24 +27,6 @@ GROW_STEPS = 3  # window regrowths around a silhouette that runs off it
 GROW_LIMIT = 4.0  # of the box size: a silhouette larger than that is not one drone
 EDGE_PX = 2.0
 MIN_UP = 0.05  # rays within 3 degrees of the horizon are not ranged
-
-
-@dataclass(frozen=True)
-class AirMeasurement:
-    t: float
-    offset_ned: np.ndarray  # camera -> drone centre, metres
-    box: tuple[float, float, float, float]
-    width_px: float  # apparent diameter of the rotor circle
-    from_silhouette: bool  # False: from the detector's box alone (less precise)
-    score: float = 1.0
-
-    @property
-    def range_m(self) -> float:
-        return float(np.linalg.norm(self.offset_ned))
-
-    @property
-    def height_m(self) -> float:
-        return float(-self.offset_ned[2])
 
 
 def silhouette_outline(grey: np.ndarray, box) -> np.ndarray | None:

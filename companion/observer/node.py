@@ -17,12 +17,12 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..config import LoadedObserver
-from ..estimation.air_tracks import AirTrack, AirTracker
+from ..estimation.air_tracks import AirMeasurement, AirTrack, AirTracker
 from ..geometry import ned_to_geodetic, rot_ned_from_sky_camera
 from ..perception.onnx_models import OnnxDetector
 from ..sensors.frames import Frame, FrameSource
 from ..vehicle.adsb import AdsbPublisher
-from .measure import AirMeasurement, measure
+from .measure import measure
 
 log = logging.getLogger(__name__)
 
