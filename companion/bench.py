@@ -46,17 +46,14 @@ def _time(fn, items, repeats: int) -> StageTiming:
                        float(np.mean(cpus)) * 1e3)
 
 
-def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads: int = 2) -> list[StageTiming]:
-    from sitl.render import SceneRenderer, camera_pose  # rendered input only; the stages are the product's
+def render_descent(loaded: LoadedMission, cam: CameraModel, pad, frames: int) -> list[tuple[np.ndarray, Pose]]:
+    """The bench's input: views of a descent from 20 m to 1 m over the pad, rendered by the
+    simulator's camera (only the input is the simulator's; the stages timed are the product's)."""
+    from sitl.render import SceneRenderer, camera_pose
 
-    cam = CameraModel.from_config(loaded.camera)
-    from .pads import pad_geometry_of
-
-    pad = pad_geometry_of(loaded.mission.pad)
     heading = math.radians(loaded.mission.pad.heading_deg)
     renderer = SceneRenderer(cam, pad, (0.0, 0.0), heading)
     mount = loaded.vehicle.camera_mount
-    r_bc = camera_rotation_in_body(mount.yaw_deg)
     rng = np.random.default_rng(0)
     views = []
     for h in np.geomspace(20.0, 1.0, frames):
@@ -64,6 +61,17 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
         pos = np.array([*rng.normal(0, 0.05 * h, 2), -h])
         img = renderer.render(camera_pose(pos, roll, pitch, 0.3, mount.offset_frd_m, mount.yaw_deg))
         views.append((np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8), Pose(0.0, pos, roll, pitch, 0.3)))
+    return views
+
+
+def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads: int = 2) -> list[StageTiming]:
+    cam = CameraModel.from_config(loaded.camera)
+    from .pads import pad_geometry_of
+
+    pad = pad_geometry_of(loaded.mission.pad)
+    mount = loaded.vehicle.camera_mount
+    r_bc = camera_rotation_in_body(mount.yaw_deg)
+    views = render_descent(loaded, cam, pad, frames)
     detector = make_pad_detector(loaded)
     results = []
 
@@ -131,12 +139,29 @@ def _obstacle_detector(loaded: LoadedMission, threads: int):
     return make_obstacle_detector(loaded.model_copy(update={"mission": mission}))
 
 
-def _safety_stages(loaded: LoadedMission, obstacle, frames: int, repeats: int) -> list[StageTiming]:
-    """Obstacle detection and every safety check, per 640x480 frame, on rendered descents with
-    a person walking past the pad and a box on it."""
+def render_safety_views(loaded: LoadedMission, cam: CameraModel, pad, frames: int) -> list[tuple[np.ndarray, Pose]]:
+    """The safety stages' input: views from 8 m to 2 m of a person walking past the pad and a box
+    on it, rendered by the simulator's camera."""
     from sitl.render import SceneRenderer, camera_pose
     from sitl.scenario import ObstacleWaypoint, SimObstacle
 
+    mount = loaded.vehicle.camera_mount
+    people = (SimObstacle(kind="person", path=(ObstacleWaypoint(north_m=1.5, east_m=1.0),)),
+              SimObstacle(kind="box", path=(ObstacleWaypoint(north_m=0.1, east_m=-0.2),)))
+    renderer = SceneRenderer(cam, pad, (0.0, 0.0), 0.0, seed=5, obstacles=people)
+    rng = np.random.default_rng(1)
+    views = []
+    for k, height in enumerate(np.linspace(8.0, 2.0, frames)):
+        pos = np.array([*rng.normal(0, 0.1, 2), -height])
+        state = np.array([[1.0, 1.5 - 0.05 * k, 1.0, 0.0], [1.0, 0.1, -0.2, 0.0]])
+        img = renderer.render(camera_pose(pos, 0.02, -0.02, 0.0, mount.offset_frd_m, mount.yaw_deg), None, state)
+        views.append((np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8), Pose(k / 15, pos, 0.02, -0.02, 0.0)))
+    return views
+
+
+def _safety_stages(loaded: LoadedMission, obstacle, frames: int, repeats: int) -> list[StageTiming]:
+    """Obstacle detection and every safety check, per 640x480 frame, on rendered descents with
+    a person walking past the pad and a box on it."""
     from .config import CameraConfig, SafetyConfig
     from .estimation.ground import GroundProjector
     from .estimation.obstacle_tracks import GroundFootprint
@@ -151,16 +176,7 @@ def _safety_stages(loaded: LoadedMission, obstacle, frames: int, repeats: int) -
     cam = CameraModel.from_config(CameraConfig(image_size=(w, h), camera_matrix=((f, 0, w / 2), (0, f, h / 2), (0, 0, 1))))
     pad = ArucoPadGeometry.from_config(loaded.mission.pad.aruco)
     mount = loaded.vehicle.camera_mount
-    people = (SimObstacle(kind="person", path=(ObstacleWaypoint(north_m=1.5, east_m=1.0),)),
-              SimObstacle(kind="box", path=(ObstacleWaypoint(north_m=0.1, east_m=-0.2),)))
-    renderer = SceneRenderer(cam, pad, (0.0, 0.0), 0.0, seed=5, obstacles=people)
-    rng = np.random.default_rng(1)
-    views = []
-    for k, height in enumerate(np.linspace(8.0, 2.0, frames)):
-        pos = np.array([*rng.normal(0, 0.1, 2), -height])
-        state = np.array([[1.0, 1.5 - 0.05 * k, 1.0, 0.0], [1.0, 0.1, -0.2, 0.0]])
-        img = renderer.render(camera_pose(pos, 0.02, -0.02, 0.0, mount.offset_frd_m, mount.yaw_deg), None, state)
-        views.append((np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8), Pose(k / 15, pos, 0.02, -0.02, 0.0)))
+    views = render_safety_views(loaded, cam, pad, frames)
     pad_detector = ArucoPadDetector(pad, cam)
     surface = PadSurfaceCheck(pad, cam)
     projector = GroundProjector(cam, mount)

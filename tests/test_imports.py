@@ -1,4 +1,5 @@
-"""The package's import structure, read from the source (nothing is imported): no import cycles."""
+"""The package's import structure, read from the source (nothing is imported): no import cycles,
+and the simulator (`sitl/`) reached only where a verb genuinely simulates."""
 
 import ast
 from pathlib import Path
@@ -6,6 +7,20 @@ from pathlib import Path
 from .conftest import REPO
 
 PACKAGE = REPO / "companion"
+
+# The only places the product may import the simulator (sitl/): functions that run only for
+# their verb, never a module's top level, so that `companion run` with a real camera, and every
+# import of the library, loads none of it.
+SIMULATOR_USERS = {
+    "companion.cli.flight:sim": "flies the landing against the fake autopilot",
+    "companion.cli.flight:safety_study": "flies seeded random safety scenarios",
+    "companion.cli.flight:rendered_frame_source": "run --camera render:mavlink: the simulator's camera renders",
+    "companion.cli.observer:observe_in_simulation": "observe --sim: the node over a simulated scenario",
+    "companion.cli.observer:ranging": "ranging against views rendered by the simulator",
+    "companion.bench:render_descent": "the bench's input, rendered by the simulator's camera",
+    "companion.bench:render_safety_views": "the safety stages' input, rendered with obstacles",
+}
+
 
 def module_name(path: Path) -> str:
     parts = path.relative_to(REPO).with_suffix("").parts
@@ -107,3 +122,9 @@ def test_the_cycle_check_finds_a_cycle():
     assert cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
     assert cycles({"a": {"b"}, "b": set()}) == []
 
+
+def test_the_product_imports_the_simulator_only_in_its_simulating_verbs():
+    users = {f"{name}:{function}" for name in MODULES for target, function in imports(name)
+             if target == "sitl" or target.startswith("sitl.")}
+    assert not users - SIMULATOR_USERS.keys(), sorted(users - SIMULATOR_USERS.keys())
+    assert not SIMULATOR_USERS.keys() - users, "allowed but no longer there: drop from the list"

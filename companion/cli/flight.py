@@ -165,6 +165,12 @@ def _frame_source(camera_spec: str, loaded, connect_url: str, render_url: str | 
         if problem:
             raise click.BadParameter(f"{camera_spec!r}: {problem}", param_hint="--camera")
         return source
+    return rendered_frame_source(loaded, connect_url, render_url, render_scenario)
+
+
+def rendered_frame_source(loaded, connect_url: str, render_url: str | None, render_scenario: str | None):
+    """`--camera render:mavlink`: frames the simulator's camera renders from the pose the
+    autopilot reports (for PX4 / ArduPilot SITL)."""
     from sitl.mavlink_camera import MavlinkRenderSource
     from sitl.scenario import load_scenario
 

@@ -31,17 +31,7 @@ def observe(ctx: click.Context, config_path: str, overrides: tuple[str, ...], du
     from ..config import load_observer
 
     if scenario_name is not None:
-        from sitl.observer_study import format_height_table, observe_in_sim
-        from sitl.scenario import load_scenario
-
-        scenario, scenario_path = load_scenario(scenario_name)
-        loaded = load_mission(mission_path, scenario=(scenario_path, scenario.mission_overrides))
-        if scenario.ground_node is None:
-            raise ConfigError(scenario_path, "ground_node", problem="needed by --sim (the node to run)", has_value=False)
-        click.echo(f"scenario {scenario.name}: {scenario.description}")
-        record = observe_in_sim(loaded, scenario, scenario_path, overrides=overrides)
-        click.echo(f"node: {record['frames']} frames processed, {len(record['reports'])} ADSB_VEHICLE reports sent")
-        click.echo(format_height_table(record["table"]))
+        observe_in_simulation(scenario_name, mission_path, overrides)
         return
     from ..observer.node import ObserverNode
     from ..sensors.frames import VideoCaptureSource
@@ -73,6 +63,21 @@ def observe(ctx: click.Context, config_path: str, overrides: tuple[str, ...], du
     except CompanionError as exc:
         fail(exc)
     click.echo(f"{node.frames_processed} frames, {len(node.reports)} reports sent")
+
+
+def observe_in_simulation(scenario_name: str, mission_path: str, overrides: tuple[str, ...]) -> None:
+    """`observe --sim`: the node over a scenario's simulated drones; the table of true vs measured heights."""
+    from sitl.observer_study import format_height_table, observe_in_sim
+    from sitl.scenario import load_scenario
+
+    scenario, scenario_path = load_scenario(scenario_name)
+    loaded = load_mission(mission_path, scenario=(scenario_path, scenario.mission_overrides))
+    if scenario.ground_node is None:
+        raise ConfigError(scenario_path, "ground_node", problem="needed by --sim (the node to run)", has_value=False)
+    click.echo(f"scenario {scenario.name}: {scenario.description}")
+    record = observe_in_sim(loaded, scenario, scenario_path, overrides=overrides)
+    click.echo(f"node: {record['frames']} frames processed, {len(record['reports'])} ADSB_VEHICLE reports sent")
+    click.echo(format_height_table(record["table"]))
 
 
 @click.command()
