@@ -81,7 +81,8 @@ def test_a_setpoint_racing_the_pilots_mode_change_is_not_sent_and_not_a_failure(
         def destroy(self):
             self.destroyed = True
 
-        _plugin = SimpleNamespace(set_velocity_ned=lambda _: None)
+        def set_velocity_ned_now(self, _):
+            pass
 
     link._offboard = off = OffboardDestroyedUnderTheCall()
     assert asyncio.run(link.send(VelocitySetpoint(0.0, 0.0, 0.0, 0.0))) is False

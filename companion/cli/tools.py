@@ -111,7 +111,7 @@ def _collect_live_views(camera_spec: str, spec, views: int, interval_s: float = 
     kept, seq, last, t0 = [], 0, 0.0, time.monotonic()
     try:
         while len(kept) < views and time.monotonic() - t0 < timeout_s:
-            frame = src._wait_newer(seq, 1.0)
+            frame = src.wait_newer(seq, 1.0)
             if frame is None:
                 continue
             seq = frame.seq

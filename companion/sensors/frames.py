@@ -89,7 +89,8 @@ class FrameSource:
                 self._error = exc
                 self._cond.notify_all()
 
-    def _wait_newer(self, after_seq: int, timeout: float) -> Frame | None:
+    def wait_newer(self, after_seq: int, timeout: float) -> Frame | None:
+        """next_frame, blocking the calling thread: for a caller outside the event loop."""
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
@@ -104,7 +105,7 @@ class FrameSource:
 
     async def next_frame(self, after_seq: int, timeout: float = 0.5) -> Frame | None:
         """The newest frame with seq > after_seq, or None if none came within timeout."""
-        return await asyncio.to_thread(self._wait_newer, after_seq, timeout)
+        return await asyncio.to_thread(self.wait_newer, after_seq, timeout)
 
 
 class VideoCaptureSource(FrameSource):

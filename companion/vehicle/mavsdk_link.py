@@ -51,6 +51,14 @@ SEVERITY = {
 }
 
 
+class Offboard(OffboardAsync):
+    """MAVSDK's offboard plugin, with the one call the teardown makes outside the event loop."""
+
+    def set_velocity_ned_now(self, velocity: VelocityNedYaw) -> None:
+        """Sent at once from the calling thread (the synchronous C call the async one wraps)."""
+        self._plugin.set_velocity_ned(velocity)
+
+
 _mavsdk_log = logging.getLogger("mavsdk")
 
 
@@ -340,7 +348,7 @@ class MavsdkLink:
         """Stream `first`, switch to OFFBOARD and wait until the autopilot reports it."""
         if self.control_loss is not None:
             raise LinkError("control was taken by the pilot or autopilot; not starting offboard again")
-        self._offboard = self._offboard or OffboardAsync(self._system)
+        self._offboard = self._offboard or Offboard(self._system)
         self._expected_modes.discard("OFFBOARD")
         await self._offboard.set_velocity_ned(self._mavsdk_setpoint(first))
         self._in_control = True
@@ -381,7 +389,7 @@ class MavsdkLink:
         if off is not None:
             try:
                 # Zero first, so a re-send racing the teardown cannot carry motion.
-                off._plugin.set_velocity_ned(VelocityNedYaw(0.0, 0.0, 0.0, math.degrees(self.telemetry.yaw or 0.0)))
+                off.set_velocity_ned_now(VelocityNedYaw(0.0, 0.0, 0.0, math.degrees(self.telemetry.yaw or 0.0)))
             except Exception:
                 pass
             off.destroy()
