@@ -53,6 +53,7 @@ def fake_autopilot():
         th.join(timeout=3)
 
 
+@pytest.mark.sim
 def test_frames_are_stamped_right_on_a_slow_autopilot_clock_and_drawn_from_the_truth(fake_autopilot, demo_mission):
     ap = fake_autopilot(clock_rate=0.95)
     source = MavlinkRenderSource(f"udpout:127.0.0.1:{ap.port}", demo_mission)
@@ -61,9 +62,11 @@ def test_frames_are_stamped_right_on_a_slow_autopilot_clock_and_drawn_from_the_t
         assert source.pose_source == POSE_SOURCE_TRUTH
         ages = []
         t0 = time.monotonic()
+        seq = 0
         while time.monotonic() - t0 < 7.0:
-            frame = source._wait_newer(source._seq, 1.0)
+            frame = source.wait_newer(seq, 1.0)
             assert frame is not None
+            seq = frame.seq
             if time.monotonic() - t0 > 5.0:
                 ages.append(frame.arrival - frame.timestamp)
         # The pose is at most one truth message old (50 Hz) plus rendering: a frame stamped on

@@ -9,8 +9,13 @@ import pytest
 import skimage
 
 from companion.errors import ModelFileError
-from companion.perception.onnx_models import (DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector,
-                                              letterbox, load_labels)
+from companion.perception.onnx_models import (
+    DEFAULT_OBSTACLE_LABELS,
+    DEFAULT_OBSTACLE_MODEL,
+    OnnxDetector,
+    letterbox,
+    load_labels,
+)
 
 PHOTOS = Path(skimage.__file__).parent / "data"
 
@@ -70,6 +75,7 @@ def test_bad_model_files_are_clear_errors(tmp_path):
         OnnxDetector(DEFAULT_OBSTACLE_MODEL, labels, input_size=330)
 
 
+@pytest.mark.sim  # renders and times many frames
 def test_bench_command_prints_every_stage(tmp_path):
     import json
     import subprocess

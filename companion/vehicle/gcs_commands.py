@@ -11,7 +11,6 @@ import logging
 import threading
 import time
 
-
 from .mavlink2 import BackgroundLink, mavlink, open_side_connection
 
 log = logging.getLogger(__name__)
