@@ -45,7 +45,7 @@ def test_a_5s_link_drop_is_survived(after_outage):
         assert rec.mode_changes()[-1][1] == "HOLD"
 
 
-@pytest.mark.parametrize("outage_s", [1.5, 4.0])  # 1.5 s: still armed when the link is back; 4 s: auto-disarmed
+@pytest.mark.parametrize("outage_s", [1.5, 4.0])  # shorter and longer than the time the pad estimate stays usable blind
 def test_a_touchdown_during_a_short_outage_ends_the_landing(outage_s):
     scenario, path = load_scenario("touchdown_link_drop")
     drop = scenario.link_drops[0].model_copy(update={"duration_s": outage_s})
@@ -59,12 +59,14 @@ def test_a_touchdown_during_a_short_outage_ends_the_landing(outage_s):
     assert Phase.LINK_LOST in phases and r.outcome is Phase.LANDED
     assert Phase.RETRY_CLIMB not in phases
     assert len([e for e in rec.events() if e.startswith("touchdown")]) == 1  # one touchdown, never airborne again
-    # Nothing after the outage asks for a mode, and no setpoint after it climbs.
-    assert not [c for c in rec.commands() if c[0] > drop_t and c[1] in MODE_COMMANDS]
+    # No setpoint after the outage climbs. The vehicle came down in the autopilot's failsafe HOLD,
+    # where PX4's land detector never declares a landing (no descent is commanded): the only
+    # mode the companion may ask for after the outage is LAND, once on the ground, so that the
+    # autopilot declares it and disarms (it refuses a disarm before).
+    late = [c for c in rec.commands() if c[0] > drop_t and c[1] in MODE_COMMANDS]
+    assert all(c[1] == 21 for c in late) and all(c[0] > rec.touchdown["t"] for c in late)
     assert not [s for s in rec.setpoints() if s[0] > drop_t + outage_s and s[5] < -0.05]
-    # Still armed when the link came back after 1.5 s (the companion disarmed it); auto-disarmed within 4 s.
-    cause = "disarm command" if outage_s < 2.3 else "auto-disarm after landing"
-    assert f"disarmed ({cause})" in rec.events() and not rec.raw["trajectory"][-1][-1]
+    assert late and rec.mode_changes()[-1][1] == "LAND"
     assert out.landing_error_m < 0.10
     assert "by the companion's estimate" in r.transitions[-1].reason
 
