@@ -59,6 +59,7 @@ CONTACT_STALL_S = 0.3
 CONTACT_STALL_SPEED_M_S = 0.25  # PX4's LNDMC_Z_VEL_MAX: slower than this is "no vertical movement"
 TOUCHDOWN_MIN_DESCENT_S = 0.3
 TOUCHDOWN_LATE_S = 0.5  # past the time the commit height takes at the touchdown speed, plus this
+TOUCHDOWN_PAUSE_BUDGET_S = 2.0  # gust pauses in the final descent, all together
 # The autopilot should declare the landing within about LNDMC_TRIG_TIME (1 s) of contact; if it
 # has not after this, its LAND mode finishes on the ground (not a blind landing: we are down).
 CONTACT_HANDOVER_S = 5.0
@@ -410,7 +411,8 @@ class LandingStateMachine:
         return heartbeat and t.armed_t > t0 and landed
 
     async def switch_to_landed(self, reason: str) -> bool:
-        self.landing_estimate = self.estimate_landing()
+        if not (self.phase is Phase.TOUCHDOWN and self.ctx.contact_t is not None and self.landing_estimate):
+            self.landing_estimate = self.estimate_landing()
         self._enter(Phase.LANDED, f"{reason}; {self.where_it_came_down(self.landing_estimate)}")
         await self.link.send(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(self.link.telemetry.yaw)))
         loss = self.link.control_loss
@@ -655,7 +657,11 @@ class LandingStateMachine:
         # A gust that pushes the vehicle well off the pad pauses the final descent until it is
         # back. Not once it has descended for longer than the commit height takes: by then the
         # legs are all but down, and the height estimate (the autopilot's, blind) cannot tell.
-        due_down = self.ctx.descended_s > self.ctx.commit_height_m / speed + TOUCHDOWN_LATE_S
+        # Pauses have a budget too: on the ground the error the estimate shows can wander out of
+        # the cone for good (the autopilot's velocity is not zero there), and a pause for ever
+        # would never let the autopilot declare the landing.
+        due_s = self.ctx.commit_height_m / speed + TOUCHDOWN_LATE_S
+        due_down = self.ctx.descended_s > due_s or self.elapsed() > due_s + TOUCHDOWN_PAUSE_BUDGET_S
         pause = (not due_down and height > TOUCHDOWN_NO_PAUSE_BELOW_M
                  and not self.centering.inside_cone(error, height))
         if due_down:
@@ -685,6 +691,9 @@ class LandingStateMachine:
         if now - c.stalled_since < CONTACT_STALL_S:
             return False
         c.contact_t = now
+        # Where it came down, as it came down: on the ground the autopilot's velocity (and so the
+        # position the landing integrates) can still wander before it declares the landing.
+        self.landing_estimate = self.estimate_landing()
         log.info("ground contact: commanded down at %.2f m/s, vertical speed %.2f m/s", last.down_m_s, vz)
         return True
 
@@ -692,7 +701,7 @@ class LandingStateMachine:
         """On the pad by contact, but the autopilot has not declared the landing: its LAND mode
         finishes it on the ground (and disarms), rather than the companion disarming in the air
         by mistake."""
-        self.landing_estimate = self.estimate_landing()
+        self.landing_estimate = self.landing_estimate or self.estimate_landing()
         self._enter(Phase.LANDED, f"ground contact for {CONTACT_HANDOVER_S:.0f} s, the autopilot has not declared the "
                                   f"landing: LAND finishes it; {self.where_it_came_down(self.landing_estimate)}", "warning")
         try:

@@ -254,6 +254,13 @@ def main() -> int:
         gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan)
         wait(lambda: gcs.alt_rel > loaded.mission.approach.altitude_m - 1.0, 90, "take-off")
         time.sleep(3.0)
+        if loaded.mission.control == "landing_target":
+            # The autopilot's precision landing starts above the pad: fly there first (PX4's
+            # reposition, as a ground station's "go to").
+            gcs.conn.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
+                                          -1, 1, 0, math.nan, int(pad.latitude_deg * 1e7), int(pad.longitude_deg * 1e7),
+                                          float(ground_alt + loaded.mission.approach.altitude_m))
+            time.sleep(12.0)
         cmd = [sys.executable, "-m", "companion", "run", "--mission", args.mission, "--connect", f"udpout://127.0.0.1:{tap.companion_side.getsockname()[1]}",
                "--camera", "render:mavlink", "--render-url", f"udpin:0.0.0.0:{CAMERA_TRUTH_PORT}", "--now",
                "--record-dir", str(out / "runs")]
