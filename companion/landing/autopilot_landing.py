@@ -19,7 +19,7 @@ import logging
 import time
 
 from ..vehicle.landing_target import LandingTargetLink
-from .phases import TERMINAL, LandingResult, LandingStateMachine, Phase
+from .phases import LandingResult, LandingStateMachine, Phase
 
 log = logging.getLogger("companion.landing")
 
@@ -36,6 +36,8 @@ class AutopilotLandingMachine(LandingStateMachine):
         self.expected_mode: str | None = None
         self.expected_since = 0.0
         self.landing_mode = "PRECLAND" if cfg.dialect == "px4" else "LAND"
+        self.RUNNERS = {Phase.ACQUIRE: self.run_state_acquire, Phase.CENTER_DESCEND: self.run_state_precision_land,
+                        Phase.SAFETY_HOLD: self.run_state_target_hold}
 
     # ------------------------------------------------------------------ commands
 
@@ -141,38 +143,21 @@ class AutopilotLandingMachine(LandingStateMachine):
             else:
                 self.ground_down_m = float(self.position()[2] + t.relative_altitude_m)
                 self._enter(Phase.ACQUIRE, "looking for the pad below (autopilot precision landing)")
-                await self._loop()
+                await self.tick_loop(1.0 / self.m.landing_target.rate_hz)
         finally:
             self.target_link.close()
-        if self._status_tasks:
-            await asyncio.wait(list(self._status_tasks), timeout=1.0)
-        last = self.transitions[-1]
-        summary = getattr(self.safety, "summary", None)
-        return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
-                             self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
-                             summary() if summary is not None else {}, dict(getattr(self.pipeline, "counters", {})))
+        return await self.result()
 
-    async def _loop(self) -> None:
-        runners = {Phase.ACQUIRE: self.run_state_acquire, Phase.CENTER_DESCEND: self.run_state_precision_land,
-                   Phase.SAFETY_HOLD: self.run_state_target_hold}
-        period = 1.0 / self.m.landing_target.rate_hz
-        while self.phase not in TERMINAL:
-            tick = self.now()
-            foreign = self._foreign_mode()
-            if foreign is not None:
-                self._enter(Phase.PILOT_OVERRIDE, f"mode changed to {foreign}; companion stopped", "warning")
-                self.reason = f"mode changed to {foreign}"
-                break
-            if self.stop_requested is not None and self.stop_requested.is_set():
-                await self.switch_to_fallback("companion asked to stop")
-                break
-            try:
-                for part in (self.pipeline, *self.watchers):
-                    if part.error is not None:
-                        raise RuntimeError(f"perception failed: {part.error}")
-                await runners[self.phase]()
-            except Exception as exc:
-                log.exception("internal failure in phase %s", self.phase.value)
-                await self.switch_to_fallback(f"internal error: {exc}")
-                break
-            await asyncio.sleep(max(0.0, tick + period - self.now()))
+    async def guards(self) -> bool:
+        foreign = self._foreign_mode()
+        if foreign is not None:
+            self._enter(Phase.PILOT_OVERRIDE, f"mode changed to {foreign}; companion stopped", "warning")
+            self.reason = f"mode changed to {foreign}"
+            return True
+        if self.stop_requested is not None and self.stop_requested.is_set():
+            await self.switch_to_fallback("companion asked to stop")
+            return True
+        return False
+
+    def failure_is_the_control_loss(self) -> bool:
+        return False  # the companion streams no setpoints here: a failure is a failure

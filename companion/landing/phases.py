@@ -57,9 +57,10 @@ CONTACT_VERTICAL_SPEED_M_S = 0.1
 # its velocity loop reaches by winding down against the ground.
 CONTACT_STALL_S = 0.3
 CONTACT_STALL_SPEED_M_S = 0.25  # PX4's LNDMC_Z_VEL_MAX: slower than this is "no vertical movement"
-TOUCHDOWN_MIN_DESCENT_S = 0.3
+TOUCHDOWN_MIN_DESCENT_S = 0.6
 TOUCHDOWN_LATE_S = 0.5  # past the time the commit height takes at the touchdown speed, plus this
 TOUCHDOWN_PAUSE_BUDGET_S = 2.0  # gust pauses in the final descent, all together
+COMMIT_WAIT_S = 1.0  # centred below the commit height, the drift rule waited on this long at most
 # The autopilot should declare the landing within about LNDMC_TRIG_TIME (1 s) of contact; if it
 # has not after this, its LAND mode finishes on the ground (not a blind landing: we are down).
 CONTACT_HANDOVER_S = 5.0
@@ -157,6 +158,8 @@ class _Context:
     target: np.ndarray | None = None
     heading_seen_t: float | None = None  # align_yaw: when the pad's heading was first known
     stalled_since: float | None = None  # touchdown: commanded down but not descending, since
+    down_since: float | None = None  # touchdown: commanded down without a break, since
+    below_commit_since: float | None = None  # center_descend: centred below the commit height, since
     contact_t: float | None = None  # touchdown: ground contact seen in the vehicle's own state
     descended_s: float = 0.0  # touchdown: time spent descending (not paused)
     tick_t: float | None = None  # touchdown: the previous tick
@@ -583,14 +586,18 @@ class LandingStateMachine:
             # gusts move it during the last half metre too.
             t_go = height / self.m.touchdown.speed_m_s
             drift = (np.array(self.link.telemetry.velocity_ned[:2]) - est.velocity_ne) * t_go
-            if self.centering.inside_cone(error - drift, height):
+            # Waiting below the commit height is waiting blind (the pad leaves the view there), so
+            # the wait for a calm moment is short.
+            self.ctx.below_commit_since = self.ctx.below_commit_since or self.now()
+            waited = self.now() - self.ctx.below_commit_since > COMMIT_WAIT_S
+            if self.centering.inside_cone(error - drift, height) or waited:
                 await self.switch_to_touchdown(f"{height:.2f} m above pad, {np.linalg.norm(error) * 100:.0f} cm off by the estimate")
                 return
         # No recent evidence that the pad is clear pauses the descent (the hold follows if it lasts).
         vz = self.centering.descent_speed(height) if (centred and certain and recent and verdict.clear) else 0.0
         if height < self.m.touchdown.commit_height_m:
             # Below the commit height and not committed: wait there, centring, until the commit
-            # rule holds; lower down the camera loses the pad (and the phase timeout still applies).
+            # rule holds (COMMIT_WAIT_S at most once centred); lower down the camera loses the pad.
             vz = min(vz, 0.0)
         await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
 
@@ -683,8 +690,15 @@ class LandingStateMachine:
         now = self.now()
         last = self.last_setpoint
         told_down = last is not None and last.down_m_s >= 0.5 * self.m.touchdown.speed_m_s
+        if not told_down:
+            c.down_since = None
+        else:
+            c.down_since = c.down_since or now
         vz = float(self.link.telemetry.velocity_ned[2])
-        if c.descended_s < TOUCHDOWN_MIN_DESCENT_S or not told_down or abs(vz) > CONTACT_STALL_SPEED_M_S:
+        # Told down without a break for long enough that the autopilot has answered (after a
+        # pause, the first tenths of a second of a descent are slow in the air too).
+        answered = c.down_since is not None and now - c.down_since >= TOUCHDOWN_MIN_DESCENT_S
+        if not answered or abs(vz) > CONTACT_STALL_SPEED_M_S:
             c.stalled_since = None
             return False
         c.stalled_since = c.stalled_since or now
@@ -815,35 +829,54 @@ class LandingStateMachine:
         when = self.m.trigger.when
         triggered = when == "now" or await (self.wait_for_trigger() if when == "rtl" else self.wait_for_command())
         if triggered and await self.switch_to_gps_return():
-            period = 1.0 / self.m.link.setpoint_rate_hz
-            while self.phase not in TERMINAL:
-                tick = self.now()
-                if self.phase is not Phase.LINK_LOST and self._telemetry_stale():
-                    await self.switch_to_link_lost()
-                loss = self.link.control_loss
-                if loss is not None and not (loss.failsafe or self.phase is Phase.LINK_LOST):
-                    await self.switch_to_pilot_override()
-                    break
-                # Landing is final: once on the ground, no phase runs again (no retry, no climb).
-                on_ground = self.touchdown_evidence()
-                if on_ground is not None:
-                    await self.switch_to_landed(on_ground)
-                    break
-                if self.stop_requested is not None and self.stop_requested.is_set():
-                    await self.switch_to_fallback("companion asked to stop")
-                    break
-                try:
-                    for part in (self.pipeline, *self.watchers):
-                        if part.error is not None:
-                            raise RuntimeError(f"perception failed: {part.error}")
-                    await self.RUNNERS[self.phase]()
-                except Exception as exc:
-                    if self.link.control_loss is not None and self.phase is not Phase.LINK_LOST:
-                        continue
-                    log.exception("internal failure in phase %s", self.phase.value)
-                    await self.switch_to_fallback(f"internal error: {exc}")
-                    break
-                await asyncio.sleep(max(0.0, tick + period - self.now()))
+            await self.tick_loop(1.0 / self.m.link.setpoint_rate_hz)
+        return await self.result()
+
+    async def tick_loop(self, period_s: float) -> None:
+        """The one tick loop of both landing machines: the guards first (guards(): a foreign
+        mode, the ground, a stop request), then the phase's run_state_*; an internal failure
+        gives the vehicle the fallback, never silence."""
+        while self.phase not in TERMINAL:
+            tick = self.now()
+            if await self.guards():
+                break
+            try:
+                for part in (self.pipeline, *self.watchers):
+                    if part.error is not None:
+                        raise RuntimeError(f"perception failed: {part.error}")
+                await self.RUNNERS[self.phase]()
+            except Exception as exc:
+                if self.failure_is_the_control_loss():
+                    continue
+                log.exception("internal failure in phase %s", self.phase.value)
+                await self.switch_to_fallback(f"internal error: {exc}")
+                break
+            await asyncio.sleep(max(0.0, tick + period_s - self.now()))
+
+    async def guards(self) -> bool:
+        """What ends or diverts the landing before any phase runs; True: the landing has ended."""
+        if self.phase is not Phase.LINK_LOST and self._telemetry_stale():
+            await self.switch_to_link_lost()
+        loss = self.link.control_loss
+        if loss is not None and not (loss.failsafe or self.phase is Phase.LINK_LOST):
+            await self.switch_to_pilot_override()
+            return True
+        # Landing is final: once on the ground, no phase runs again (no retry, no climb).
+        on_ground = self.touchdown_evidence()
+        if on_ground is not None:
+            await self.switch_to_landed(on_ground)
+            return True
+        if self.stop_requested is not None and self.stop_requested.is_set():
+            await self.switch_to_fallback("companion asked to stop")
+            return True
+        return False
+
+    def failure_is_the_control_loss(self) -> bool:
+        """A failure raised because the pilot took over meanwhile (the link refused a setpoint):
+        the next guards() hands over; it is no internal failure."""
+        return self.link.control_loss is not None and self.phase is not Phase.LINK_LOST
+
+    async def result(self) -> LandingResult:
         if self._status_tasks:
             await asyncio.wait(list(self._status_tasks), timeout=1.0)
         last = self.transitions[-1] if self.transitions else Transition(self.now(), self.phase, "")

@@ -1,0 +1,28 @@
+"""A whole landing against the fake autopilot behaving as PX4 v1.16 SIH SITL did (scenario
+px4_sitl: an EKF position that wanders 0.2 m within seconds and a velocity error to go with it,
+a clock 1 % slow, a 1 Hz heartbeat, PX4's land detector). PX4 must declare the landing itself:
+the companion has to press down until it does, on a height estimate it cannot trust."""
+
+import pytest
+
+from companion.landing.phases import Phase
+
+from .conftest import fly
+
+pytestmark = pytest.mark.sim  # a whole landing flown in real time against the fake autopilot
+
+
+def test_a_landing_that_px4s_land_detector_declares():
+    out = fly("px4_sitl", overrides=["descent.speed_gain_per_s=0.5"])
+    rec, r = out.record, out.result
+    print(f"\npx4_sitl: outcome={r.outcome.value} ({r.reason}) error={out.landing_error_m} m "
+          f"phases={[t.phase.value for t in r.transitions]}")
+    assert r.outcome is Phase.LANDED, r.reason
+    # Declared by the autopilot's own land detector, not by the companion's guess.
+    assert "landing detected" in rec.events()
+    assert "the autopilot reports the vehicle on the ground" in r.transitions[-1].reason
+    assert len([e for e in rec.events() if e.startswith("touchdown")]) == 1
+    # On the pad, but not yet within the 5 cm aimed at: below ~0.6 m the camera loses the pad and
+    # the vehicle drifts at the estimator's velocity error (0.08 m/s sigma), which the landing
+    # cannot see. 13 cm here on 2026-12-20; 12-61 cm on PX4 SITL itself (docs/results.md).
+    assert out.landing_error_m <= 0.30
