@@ -11,6 +11,7 @@ import numpy as np
 
 from .camera import CameraModel
 from .config import LoadedMission
+from .context import ContextBoard
 from .errors import ConfigError, ModelFileError
 from .estimation.ground import GroundProjector
 from .landing.autopilot_landing import AutopilotLandingMachine
@@ -29,6 +30,7 @@ from .vehicle.adsb import TrafficListener
 from .vehicle.landing_target import pymavlink_url, url_problem
 
 OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
+OBSTACLE_PHASE_NAMES = {p.value for p in OBSTACLE_PHASES}
 
 
 def pad_geometry(loaded: LoadedMission):
@@ -146,13 +148,15 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
     camera = CameraModel.from_config(loaded.camera)
     monitor = None
     traffic = None
-    machine = None
+    # The state machine publishes its phase and the expected pad here each tick; safety and
+    # obstacle perception read it (no callbacks into the state machine).
+    board = ContextBoard()
     if safety is None and m.safety.enabled:
         detector = obstacle_detector if obstacle_detector is not None else make_obstacle_detector(loaded)
         traffic = open_traffic(loaded, link)
         monitor = PadSafetyMonitor(m.safety, pad_geometry(loaded).size_m, lambda: pad_pose(pipeline, math.radians(m.pad.heading_deg)),
                                    detector is not None, traffic and TrafficWatch(m.safety.traffic, traffic, lambda: own_fix(link)),
-                                   lambda: getattr(machine, "pad_expected_ned", None))
+                                   board)
         safety = monitor
     pipeline = PerceptionPipeline(frames, pad_detector or make_pad_detector(loaded), link.history, loaded.vehicle.camera_mount,
                                   m.estimation, camera, link.rangefinder, recorder,
@@ -161,7 +165,7 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
     if monitor is not None and detector is not None:
         # Obstacles matter from the descent on; flying to the pad, the detector idles.
         def active():
-            return machine is not None and machine.phase in OBSTACLE_PHASES
+            return board.latest.phase in OBSTACLE_PHASE_NAMES
 
         watchers.append(ObstaclePerception(frames, detector, link.history, GroundProjector(camera, loaded.vehicle.camera_mount),
                                            monitor, pipeline, lambda: ground_down(pipeline), m.safety.margin_m,
@@ -172,7 +176,8 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
     try:
         # The companion flies (offboard), or the autopilot's precision landing does (landing_target).
         kind = AutopilotLandingMachine if m.control == "landing_target" else LandingStateMachine
-        machine = kind(loaded, link, pipeline, safety or AlwaysClear(), on_transition, recorder, stop_requested, watchers)
+        machine = kind(loaded, link, pipeline, safety or AlwaysClear(), on_transition, recorder, stop_requested, watchers,
+                       board)
         return await machine.run()
     finally:
         for w in watchers:

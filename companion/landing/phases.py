@@ -29,11 +29,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..config import LoadedMission
+from ..context import ContextBoard, LandingContext
 from ..control.centering import CenteringController, VelocitySetpoint, goto_velocity
 from ..errors import LinkError
 from ..geometry import geodetic_to_ned, wrap_pi
 from ..pipeline import PerceptionPipeline
 from ..safety.checker import AlwaysClear, SafetyChecker
+from ..vehicle.link import VehicleLink
+from .triggers import TriggerError, trigger_of
 
 log = logging.getLogger("companion.landing")
 
@@ -44,7 +47,6 @@ TELEMETRY_STALE_S = 1.0
 SEARCH_REACHED_M = 1.0
 RETRY_REACHED_M = 0.5
 TOUCHDOWN_NO_PAUSE_BELOW_M = 0.08
-TRIGGER_POLL_S = 0.1
 # Contact seen in the vehicle's own state (after an outage in the touchdown, where the autopilot
 # does not report a landed state): this close to the pad and not moving vertically.
 CONTACT_HEIGHT_M = 0.1
@@ -167,12 +169,13 @@ class _Context:
 
 
 class LandingStateMachine:
-    def __init__(self, loaded: LoadedMission, link, pipeline: PerceptionPipeline,
+    def __init__(self, loaded: LoadedMission, link: VehicleLink, pipeline: PerceptionPipeline,
                  safety: SafetyChecker | None = None, on_transition=None, recorder=None, stop_requested=None,
-                 watchers=()):
+                 watchers=(), context=None):
         """stop_requested: an asyncio.Event; once set (SIGTERM), the vehicle is handed to the
         mission's fallback and the landing ends. watchers: other perception tasks (obstacles)
         whose failure (their .error) is an internal failure of the landing."""
+        self.context = context if context is not None else ContextBoard()
         self.loaded = loaded
         self.m = loaded.mission
         self.vehicle = loaded.vehicle
@@ -772,63 +775,29 @@ class LandingStateMachine:
         await self.switch_to_retry_climb(f"{reason}; pad not seen")
 
     async def wait_for_trigger(self) -> bool:
-        """Until the autopilot is returning (RTL) near the pad; no command is sent meanwhile.
-        False if asked to stop while waiting."""
-        trig = self.m.trigger
-        self._enter(Phase.WAIT_TRIGGER, f"waiting for RTL within {trig.within_m:.0f} m of the pad")
-        pad = self.m.pad
-        while True:
-            if self.stop_requested is not None and self.stop_requested.is_set():
+        """Until the mission's trigger fires (nothing is commanded meanwhile); False if it cannot
+        be waited on or the companion is asked to stop meanwhile."""
+        trigger = trigger_of(self.m.trigger, self.m.pad, self.link)
+        if not trigger.waiting_for:
+            return True
+        try:
+            await trigger.open()
+        except TriggerError as exc:
+            self._enter(Phase.ABORTED, str(exc), "error")
+            return False
+        self._enter(Phase.WAIT_TRIGGER, trigger.waiting_for)
+        try:
+            if not await trigger.wait(self.stop_requested):
                 self._enter(Phase.ABORTED, "companion asked to stop while waiting for the trigger")
                 return False
-            t = self.link.telemetry
-            if t.flight_mode == "RETURN_TO_LAUNCH" and t.armed and math.isfinite(t.latitude_deg):
-                rel = geodetic_to_ned(pad.latitude_deg, pad.longitude_deg, t.absolute_altitude_m,
-                                      (t.latitude_deg, t.longitude_deg, t.absolute_altitude_m))
-                if math.hypot(rel[0], rel[1]) <= trig.within_m:
-                    log.info("trigger: RTL %.0f m from the pad", math.hypot(rel[0], rel[1]))
-                    return True
-            await asyncio.sleep(TRIGGER_POLL_S)
-
-    async def wait_for_command(self) -> bool:
-        """Until the ground station's command arrives (and is ACKed); nothing is commanded meanwhile."""
-        from ..vehicle.gcs_commands import CommandListener
-        from ..vehicle.landing_target import pymavlink_url
-
-        trig = self.m.trigger
-        # The ground station is another MAVLink system: MAVSDK's connection to the autopilot does
-        # not pass its messages on, so this needs a connection of its own.
-        url = trig.command_url or pymavlink_url(self.link.url)
-        if url is None:
-            self._enter(Phase.ABORTED, "trigger.when: command needs trigger.command_url for this MAVSDK URL", "error")
-            return False
-
-        def can_accept():
-            t = self.link.telemetry
-            if not t.armed or t.landed_state == "ON_GROUND":
-                return False, "vehicle is not flying"
-            return True, ""
-
-        listener = CommandListener(url, trig.command, can_accept)
-        await asyncio.to_thread(listener.open)
-        self._enter(Phase.WAIT_TRIGGER, f"waiting for the ground station's command {trig.command}")
-        try:
-            while not listener.accepted.is_set():
-                if self.stop_requested is not None and self.stop_requested.is_set():
-                    self._enter(Phase.ABORTED, "companion asked to stop while waiting for the trigger")
-                    return False
-                await asyncio.sleep(TRIGGER_POLL_S)
-            log.info("trigger: ground station command %d", trig.command)
             return True
         finally:
-            listener.close()
+            trigger.close()
 
     async def run(self) -> LandingResult:
         self.started_t = self.now()
         await self.link.wait_ready()
-        when = self.m.trigger.when
-        triggered = when == "now" or await (self.wait_for_trigger() if when == "rtl" else self.wait_for_command())
-        if triggered and await self.switch_to_gps_return():
+        if await self.wait_for_trigger() and await self.switch_to_gps_return():
             await self.tick_loop(1.0 / self.m.link.setpoint_rate_hz)
         return await self.result()
 
@@ -838,6 +807,7 @@ class LandingStateMachine:
         gives the vehicle the fallback, never silence."""
         while self.phase not in TERMINAL:
             tick = self.now()
+            self.context.publish(LandingContext(tick, self.phase.value, self.pad_expected_ned))
             if await self.guards():
                 break
             try:

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol, runtime_checkable
 
 import cv2
 import numpy as np
@@ -242,6 +243,14 @@ def _xywh_scores(xywh: np.ndarray, scores: np.ndarray, score_thr: float):
 DECODERS = {d.name: d for d in (NanoDetDecoder, UltralyticsDecoder, Yolov5Decoder, YoloxDecoder)}
 # Ultralytics YOLO11 exports have the same layout as YOLOv8's.
 DECODERS["yolo11"] = UltralyticsDecoder
+
+
+@runtime_checkable
+class ObstacleDetector(Protocol):
+    """Anything that finds labelled boxes in a frame: OnnxDetector, TiledDetector, the
+    simulator's ground truth."""
+
+    def detect(self, image_bgr: np.ndarray, timestamp: float | None = None) -> list[Detection]: ...
 
 
 class OnnxDetector:

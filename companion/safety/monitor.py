@@ -46,14 +46,14 @@ class PadLook:
 
 class PadSafetyMonitor:
     def __init__(self, cfg: SafetyConfig, pad_size_m: float, pad_pose, detector_expected: bool, traffic=None,
-                 pad_expected_ned=None):
+                 context=None):
         """pad_pose(): the pad estimate now as ((north, east), heading rad), or None.
         detector_expected: an obstacle detector is configured, so its silence is a stall.
-        traffic: a TrafficWatch (aircraft near the pad), or None; pad_expected_ned(): where the pad
+        traffic: a TrafficWatch (aircraft near the pad), or None; context: the landing's ContextBoard (where the pad
         is (NED, down = the ground) before the camera has found it, or None."""
         self.cfg = cfg
         self.traffic = traffic
-        self.pad_expected_ned = pad_expected_ned
+        self.context = context
         self.pad_size_m = pad_size_m
         self.pad_pose = pad_pose
         self.detector_expected = detector_expected
@@ -151,7 +151,7 @@ class PadSafetyMonitor:
     def _traffic(self, now: float) -> SafetyVerdict | None:
         if self.traffic is None:
             return None
-        pad = self.pad_expected_ned() if self.pad_expected_ned is not None else None
+        pad = self.context.latest.pad_expected_ned if self.context is not None else None
         if pad is None:
             return None
         pose = self.pad_pose()
