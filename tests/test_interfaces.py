@@ -58,7 +58,7 @@ def test_an_rtl_trigger_fires_only_when_returning_near_the_pad(demo_mission):
     async def wait_briefly():
         try:
             return await asyncio.wait_for(trigger.wait(None), 0.3)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             return None
 
     assert asyncio.run(wait_briefly()) is None  # not returning: it keeps waiting
