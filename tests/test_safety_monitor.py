@@ -155,6 +155,23 @@ def test_a_box_on_the_pad_reads_covered(scene, height):
     assert rep.covered_fraction >= 2 * SafetyConfig().occlusion_fraction, rep
 
 
+@pytest.mark.parametrize("offset_m", [0.3, 0.6])
+def test_a_pose_that_is_off_is_no_evidence_not_a_covered_pad(scene, offset_m):
+    """On PX4 SITL a pose that was off (the camera drawn from the autopilot's estimate) read as
+    the pad 35-100 % covered and held the landing; it is no look at the pad at all."""
+    import dataclasses
+
+    cam, pad, renderer, mount = scene
+    pose = camera_pose([0.3, -0.2, -4.0], 0.03, -0.02, 0.5, mount.offset_frd_m, 0.0)
+    img = renderer.render(pose, None, np.zeros((2, 4)))
+    obs = ArucoPadDetector(pad, cam).detect(img, 0.0)
+    off = dataclasses.replace(obs, translation_cam_m=obs.translation_cam_m + np.array([offset_m, 0.0, 0.0]))
+    check = PadSurfaceCheck(pad, cam)
+    assert check.check(img, obs).judged  # the true pose: judged, and clear
+    rep = check.check(img, off)
+    assert not rep.judged and rep.misregistered, rep
+
+
 def test_a_pad_too_small_in_the_image_is_not_judged(scene):
     assert not look(scene, 16.0, [1, 0]).judged
 

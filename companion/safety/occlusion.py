@@ -26,6 +26,12 @@ MIN_CELL_PX = 8.0
 CELL_DIFFERENCE_THRESHOLD = 0.28
 MIN_CONTRAST_GREY = 25.0  # below this black-white difference the frame is too dark to judge
 TEMPLATE_PX_PER_CELL = 24
+# Where the pose is off (a wrong detection, a wrong PnP solution, a camera drawn from another
+# pose), the drawing lands on the wrong pixels and nearly every cell differs: that is no
+# evidence about the pad, not a pad 100 % covered. An object on the pad leaves the rest of it
+# matching the drawing: over the best-fitting three quarters of the samples, the seen and
+# printed pad still correlate strongly. Below this, the look is not judged.
+MIN_REGISTRATION_CORRELATION = 0.6
 
 
 @dataclass(frozen=True)
@@ -35,6 +41,7 @@ class PadSurfaceReport:
     cells_covered: int
     contrast_grey: float
     covered_mask: np.ndarray  # (CELLS, CELLS) bool, pad frame rows from +x (heading) down
+    misregistered: bool = False  # the drawing did not fit the image: the pose is off (not judged)
 
     @property
     def judged(self) -> bool:
@@ -91,7 +98,9 @@ class PadSurfaceCheck:
         fit = self._fit(tpl_v, obs_v)
         if fit is None:
             return empty  # only white (or only black) in view: nothing to calibrate against
-        gain, offset = fit
+        gain, offset, keep = fit
+        if np.corrcoef(tpl_v[keep], obs_v[keep])[0, 1] < MIN_REGISTRATION_CORRELATION:
+            return PadSurfaceReport(obs.timestamp, 0, 0, float(gain), np.zeros((n, n), bool), misregistered=True)
         contrast = float(gain)  # grey levels from black to white
         if contrast < MIN_CONTRAST_GREY:
             return PadSurfaceReport(obs.timestamp, 0, 0, contrast, np.zeros((n, n), bool))
@@ -101,9 +110,10 @@ class PadSurfaceCheck:
         return PadSurfaceReport(obs.timestamp, int(cells_inside.sum()), int(covered.sum()), contrast, covered)
 
     @staticmethod
-    def _fit(template: np.ndarray, seen: np.ndarray) -> tuple[float, float] | None:
+    def _fit(template: np.ndarray, seen: np.ndarray) -> tuple[float, float, np.ndarray] | None:
         """seen ~ gain * template + offset, refit once without the worst quarter (the covered
-        part); None where the visible drawing has too little black and white to fit."""
+        part), with the samples it was fitted on; None where the visible drawing has too little
+        black and white to fit."""
         keep = np.ones(len(template), bool)
         fit = None
         for _ in range(2):
@@ -111,7 +121,7 @@ class PadSurfaceCheck:
             if len(t) < 20 or (t < 0.25).sum() < 10 or (t > 0.75).sum() < 10:
                 break
             (gain, offset), *_ = np.linalg.lstsq(np.column_stack([t, np.ones(len(t))]), seen[keep], rcond=None)
-            fit = (max(float(gain), 1e-3), float(offset))
+            fit = (max(float(gain), 1e-3), float(offset), keep)
             resid = np.abs(seen - (fit[0] * template + fit[1]))
             keep = resid <= np.quantile(resid, 0.75)
         return fit
