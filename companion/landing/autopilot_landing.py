@@ -18,6 +18,8 @@ import asyncio
 import logging
 import time
 
+import numpy as np
+
 from ..vehicle.landing_target import LandingTargetLink
 from .phases import LandingResult, LandingStateMachine, Phase
 
@@ -65,7 +67,16 @@ class AutopilotLandingMachine(LandingStateMachine):
         pose = self.link.history.pose_at(now)
         if est is None or pose is None:
             return  # no usable pad: say nothing (the autopilot's own timeout applies)
-        self.target_link.send_target(est.position_ned, est.heading, pose, now)
+        # The landing's frame is the autopilot's smoothed (LinkConfig.position_smoothing_s); PX4
+        # wants the target in its own local frame, so the pad goes where it is from the vehicle,
+        # added to the autopilot's own position (a fixed offset between the frames on PX4 SITL
+        # put the target 0.2-0.8 m off).
+        t = self.link.telemetry
+        autopilot = np.asarray(getattr(t, "autopilot_position_ned", t.position_ned), float)
+        frame_offset = autopilot - np.asarray(t.position_ned, float)
+        if not np.all(np.isfinite(frame_offset)) or self.m.landing_target.dialect != "px4":
+            frame_offset = np.zeros(3)  # (ArduPilot's is relative to the vehicle: no frame to change)
+        self.target_link.send_target(est.position_ned + frame_offset, est.heading, pose, now)
 
     # ------------------------------------------------------------------ switch_to_state_*
 
