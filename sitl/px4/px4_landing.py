@@ -218,6 +218,8 @@ def main() -> int:
     ap.add_argument("--pilot", choices=["HOLD", "POSCTL"], help="a ground station takes over at --pilot-height-m")
     ap.add_argument("--pilot-height-m", type=float, default=6.0)
     ap.add_argument("--out", type=Path, default=None, help="folder for PX4's and the companion's logs")
+    ap.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                    help="a PX4 parameter to set before take-off (an integer VALUE sets an INT32), e.g. EKF2_RNG_CTRL=0")
     ap.add_argument("--timeout-s", type=float, default=240.0)
     args = ap.parse_args()
 
@@ -242,6 +244,10 @@ def main() -> int:
         wait(lambda: bool(truth.samples), 30, "SIH ground truth")
         ground_alt = truth.samples[-1][3]  # standing on the ground, before take-off
         gcs.set_param("MIS_TAKEOFF_ALT", float(loaded.mission.approach.altitude_m))
+        for item in args.param:
+            name, _, value = item.partition("=")
+            gcs.set_param(name, float(value), integer="." not in value)
+        result["params"] = args.param
         # Arm once the estimator is ready (PX4 refuses before), then take off.
         deadline = time.monotonic() + 90
         while not gcs.armed:
