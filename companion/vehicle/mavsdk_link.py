@@ -199,6 +199,8 @@ class MavsdkLink:
 
         if self._system is None:
             raise LinkError("the MAVSDK link is not connected")
+        # MAVSDK-Python's asyncio System keeps the synchronous one that plugins are built on as
+        # `_system` (its own plugins read it so): the side link's thread needs the blocking plugin.
         return DirectConnection(MavlinkDirect(self._system._system), receive, component_id)
 
     def _watch(self, gen, handler) -> None:
