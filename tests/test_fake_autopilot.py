@@ -187,14 +187,19 @@ def test_px4_land_detector_needs_a_commanded_descent(autopilot):
 def test_autopilot_clock_runs_at_its_own_rate(autopilot):
     """PX4's lockstep SITL clock runs slower than the wall clock on a loaded machine."""
     ap, gcs = autopilot(autopilot={"clock_rate": 0.9, "clock_offset_s": 100.0})
-    first = gcs.recv_match(type="ATTITUDE", blocking=True, timeout=2)
+    samples = []  # (arrival, autopilot time): the least delayed of each end gives the rate
     t0 = time.monotonic()
-    time.sleep(2.0)
-    while (msg := gcs.recv_match(type="ATTITUDE", blocking=False)) is not None:
-        last, t1 = msg, time.monotonic()
-    assert first.time_boot_ms >= 100_000
-    rate = (last.time_boot_ms - first.time_boot_ms) * 1e-3 / (t1 - t0)
-    assert 0.85 < rate < 0.95
+    while time.monotonic() - t0 < 3.0:
+        msg = gcs.recv_match(type="ATTITUDE", blocking=True, timeout=0.5)
+        if msg is not None:
+            samples.append((time.monotonic(), msg.time_boot_ms * 1e-3))
+    assert samples[0][1] >= 100.0
+    first = [s for s in samples if s[0] < t0 + 0.7]
+    last = [s for s in samples if s[0] > t0 + 2.3]
+    start = min(first, key=lambda s: s[0] - s[1])
+    end = min(last, key=lambda s: s[0] - s[1])
+    rate = (end[1] - start[1]) / (end[0] - start[0])
+    assert 0.85 < rate < 0.95, rate
 
 
 def test_telemetry_reports_biased_gps_position(autopilot):
