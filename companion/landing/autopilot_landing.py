@@ -165,10 +165,7 @@ class AutopilotLandingMachine(LandingStateMachine):
             self._enter(Phase.PILOT_OVERRIDE, f"mode changed to {foreign}; companion stopped", "warning")
             self.reason = f"mode changed to {foreign}"
             return True
-        if self.stop_requested is not None and self.stop_requested.is_set():
-            await self.switch_to_fallback("companion asked to stop")
-            return True
-        return False
+        return await self.stop_guard()
 
     def failure_is_the_control_loss(self) -> bool:
         return False  # the companion streams no setpoints here: a failure is a failure

@@ -836,6 +836,10 @@ class LandingStateMachine:
         if on_ground is not None:
             await self.switch_to_landed(on_ground)
             return True
+        return await self.stop_guard()
+
+    async def stop_guard(self) -> bool:
+        """The companion asked to stop (SIGTERM): the mission's fallback, and the landing ends."""
         if self.stop_requested is not None and self.stop_requested.is_set():
             await self.switch_to_fallback("companion asked to stop")
             return True

@@ -13,8 +13,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from ..errors import LinkError
-from .mavlink2 import BackgroundLink, mavlink, mavutil, open_side_connection
+from .mavlink2 import BackgroundLink, mavlink, open_side_connection
 
 log = logging.getLogger(__name__)
 
@@ -47,18 +46,11 @@ class TrafficReport:
         return self.received_t - self.age_at_send_s
 
 
-def open_connection(url: str, system_id: int, component_id: int, what: str):
-    try:
-        return mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id)
-    except Exception as exc:
-        raise LinkError(f"cannot open the {what} connection '{url}': {exc}") from None
-
-
 class AdsbPublisher:
     """Sends ADSB_VEHICLE for each track, and a heartbeat as an ADS-B component, on every URL."""
 
     def __init__(self, urls, system_id: int, component_id: int, icao_base: int, callsign_prefix: str):
-        self.conns = [open_connection(u, system_id, component_id, "ADSB output") for u in urls]
+        self.conns = [open_side_connection(u, None, component_id, "ADSB output", system_id=system_id) for u in urls]
         self.icao_base = icao_base
         self.callsign_prefix = callsign_prefix
         self.sent = 0
@@ -111,7 +103,8 @@ class TrafficListener(BackgroundLink):
         self._thread: threading.Thread | None = None
 
     def open(self) -> "TrafficListener":
-        self.conn = open_side_connection(self.url, self.link, self.component_id, "traffic", ("ADSB_VEHICLE",))
+        self.conn = open_side_connection(self.url, self.link, self.component_id, "traffic", ("ADSB_VEHICLE",),
+                                         system_id=self.system_id)
         self._thread = threading.Thread(target=self._run, name="traffic", daemon=True)
         self._thread.start()
         return self

@@ -35,7 +35,8 @@ class CommandListener(BackgroundLink):
         self.link = link
 
     def open(self) -> None:
-        self.conn = open_side_connection(self.url, self.link, LISTENER_COMPONENT, "command", ("COMMAND_LONG",))
+        self.conn = open_side_connection(self.url, self.link, LISTENER_COMPONENT, "command", ("COMMAND_LONG",),
+                                         system_id=self.system_id)
         self._thread = threading.Thread(target=self._run, name="gcs-commands", daemon=True)
         self._thread.start()
 

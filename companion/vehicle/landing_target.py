@@ -87,7 +87,7 @@ class LandingTargetLink(BackgroundLink):
 
     def open(self) -> None:
         self.conn = open_side_connection(self.url, self.link, COMPONENT_ID, "LANDING_TARGET",
-                                         ("HEARTBEAT", "COMMAND_ACK", "CURRENT_MODE"))
+                                         ("HEARTBEAT", "COMMAND_ACK", "CURRENT_MODE"), system_id=self.system_id)
         self._thread = threading.Thread(target=self._run, name="landing-target-rx", daemon=True)
         self._thread.start()
 

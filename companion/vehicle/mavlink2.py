@@ -138,15 +138,17 @@ def _pymavlink_message(message):
     return msg
 
 
-def open_side_connection(url: str | None, link, component_id: int, what: str, receive: tuple[str, ...]):
-    """A side link's connection: a pymavlink one for `url`, or, without one, MAVSDK's own
-    connection (`link`, the MavsdkLink) carrying the messages named in `receive` in."""
+def open_side_connection(url: str | None, link, component_id: int, what: str, receive: tuple[str, ...] = (),
+                         system_id: int = 1):
+    """A side link's connection: a pymavlink one for `url` (as system `system_id`), or, without
+    one, MAVSDK's own connection (`link`, the MavsdkLink) carrying the messages named in
+    `receive` in."""
     if url is None:
         if link is None or not hasattr(link, "direct_connection"):
             raise LinkError(f"the {what} link needs a URL of its own here")
         return link.direct_connection(receive, component_id)
     try:
-        return mavutil.mavlink_connection(url, source_system=1, source_component=component_id)
+        return mavutil.mavlink_connection(url, source_system=system_id, source_component=component_id)
     except Exception as exc:
         raise LinkError(f"cannot open the {what} connection '{url}': {exc}") from None
 
