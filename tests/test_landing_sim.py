@@ -141,7 +141,13 @@ def test_sim_command_lands_from_20m_within_5cm_prints_its_phases_and_writes_a_fl
     recorded = len((folder / "camera.csv").read_text().splitlines()) - 1
     assert len(rows) == recorded > 100
     first = next(i for i, r in enumerate(rows) if r["pad_found"] == "True")  # the approach starts out of view
-    assert sum(r["pad_found"] == "True" for r in rows[first:]) > 0.9 * len(rows[first:])
+    # Until the committed final descent: below it the pad leaves the view by design, and the
+    # vehicle stands there until the autopilot's land detector declares the landing (~1.5 s).
+    captured = [float(r["capture_t"]) for r in csv.DictReader(open(folder / "camera.csv"))]
+    touchdown_t = next(r["t"] for r in log if r["kind"] == "event" and r.get("phase") == "touchdown")
+    last = max(i for i, t in enumerate(captured) if t < touchdown_t)
+    looked = rows[first:last + 1]
+    assert sum(r["pad_found"] == "True" for r in looked) > 0.9 * len(looked)
     assert not any(r["alert"] for r in rows)  # nothing on the pad in this scenario
     assert (folder / "replay" / "annotated.mp4").stat().st_size > 100_000
 

@@ -21,8 +21,9 @@ if [ ! -x "$venv/bin/python" ]; then
 fi
 # The SIH-only board: PX4 merges it on top of default.px4board.
 cp "$here/sih.px4board" "$px4/boards/px4/sitl/sih.px4board"
-# PX4's version script needs a tag; a snapshot without history has none.
-git -C "$px4" describe --tags >/dev/null 2>&1 || git -C "$px4" tag v1.16.0-companion
+# PX4's version script needs a tag of its own format (v<major>.<minor>.<patch>); a snapshot
+# without history has none.
+git -C "$px4" describe --tags >/dev/null 2>&1 || git -C "$px4" tag v1.16.0
 # A checkout assembled from snapshots has its submodules as plain folders; PX4's build rules
 # depend on each one's .git and read its HEAD, so give the filled ones a repository of one
 # commit.
