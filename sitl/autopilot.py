@@ -39,6 +39,7 @@ LANDED_CONFIRM_S = 0.3
 # thrust of 0.5 with the hover-thrust estimate valid, in m/s^2 of upward acceleration).
 PX4_Z_VEL_I_ACC_PER_S = 2.0
 PX4_LOW_THRUST_DEFICIT_M_S2 = 3.3
+GROUND_VERTICAL_VELOCITY_ERROR_SCALE = 0.35  # PX4 SIH standing: 0.07 m/s rms vertical velocity error, 0.19 flying
 HOLD_POSITION_GAIN_PER_S = 1.0
 HOLD_MAX_SPEED_M_S = 3.0
 RTL_SPEED_M_S = 5.0
@@ -201,7 +202,12 @@ class FakeAutopilot:
     def _vel_est(self) -> np.ndarray:
         # What the autopilot's velocity loop holds: with an estimator that wanders, "still" is
         # moving in truth (PX4 SIH drifted 0.2-0.5 m in its last metre with zero commanded).
-        return self.vehicle.s.vel + self.gps.velocity_error
+        error = self.gps.velocity_error.copy()
+        if self.vehicle.s.on_ground:
+            # Standing, PX4's vertical velocity settles (SIH: 0.07 m/s rms against 0.19 in the
+            # air); the horizontal one does not (0.2-0.3 m/s).
+            error[2] *= GROUND_VERTICAL_VELOCITY_ERROR_SCALE
+        return self.vehicle.s.vel + error
 
     def _event(self, text: str) -> None:
         self.record["events"].append((self._now(), text))

@@ -85,19 +85,23 @@ class GpsErrorModel:
         self.drift = GaussMarkov(cfg.drift_sigma_m, cfg.drift_tau_s, 3, rng)
         self.wander = SmoothWander([cfg.wander_sigma_m, cfg.wander_sigma_m, cfg.wander_sigma_down_m],
                                    [cfg.wander_tau_s, cfg.wander_tau_s, cfg.wander_tau_down_s], rng)
+        self.velocity_bias = GaussMarkov(cfg.velocity_error_sigma_m_s, cfg.velocity_error_tau_s, 2, rng)
+        self.velocity_bias_down = GaussMarkov(cfg.velocity_error_sigma_down_m_s, cfg.velocity_error_tau_down_s, 1, rng)
         self.noise = cfg.noise_m
         self.rng = rng
         self.value = self.bias.copy()
 
     def step(self, dt: float) -> np.ndarray:
         self.value = self.bias + self.drift.step(dt) + self.wander.step(dt) + self.rng.normal(0.0, self.noise, 3)
+        self.velocity_bias.step(dt)
+        self.velocity_bias_down.step(dt)
         return self.value
 
     @property
     def velocity_error(self) -> np.ndarray:
         """The estimate's velocity error: the wander's rate (bias, slow drift and noise have none
-        to speak of)."""
-        return self.wander.rate
+        to speak of) and the velocity's own error, which is not the rate of any position error."""
+        return self.wander.rate + np.concatenate([self.velocity_bias.value, self.velocity_bias_down.value])
 
 
 @dataclass

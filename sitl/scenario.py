@@ -65,6 +65,16 @@ class Gps(Strict):
     wander_tau_s: PositiveFloat = 2.3
     wander_sigma_down_m: NonNegFloat = 0.0
     wander_tau_down_s: PositiveFloat = 4.2
+    # The estimator's velocity error of its own (first-order Gauss-Markov), on top of the wander's
+    # rate: PX4 EKF2 on SIH reported velocities 0.13-0.32 m/s off per horizontal axis, changing by
+    # 0.07-0.10 m/s within 0.5 s, also standing on the ground, and 0.19 m/s off down (0.07 standing),
+    # while its position was off by less. Integrated, that velocity drifts from both the truth and the
+    # estimate's own position (0.26-0.36 m in 1 s); the autopilot's velocity loop holds it, so the
+    # vehicle moves by it. Fitted to those (sigma 0.2 m/s, tau 5 s: scenario px4_sitl).
+    velocity_error_sigma_m_s: NonNegFloat = 0.0
+    velocity_error_tau_s: PositiveFloat = 5.0
+    velocity_error_sigma_down_m_s: NonNegFloat = 0.0
+    velocity_error_tau_down_s: PositiveFloat = 6.0
 
 
 class Lighting(Strict):

@@ -242,8 +242,10 @@ def test_a_device_that_fails_to_start_ends_the_simulation_with_its_error_and_no_
 def test_estimator_error_wanders_as_px4s_ekf_did_on_sih():
     """PX4 EKF2 against SIH's truth (sitl/px4, demo mission, 2026-12-20): the horizontal error
     changed by 1.3 cm (rms) over 0.1 s, 11 cm over 1 s, 32 cm over 5 s and 40 cm over 10 s; the
-    vertical by 0.9, 9, 33 and 50 cm. The px4_sitl scenario's estimator must do the same, and
-    its velocity error must go with it (an EKF's position drifts at its velocity error)."""
+    vertical by 0.9, 9, 33 and 50 cm. Its velocity was not that error's rate (2026-12-24, two
+    landings): 0.13-0.32 m/s off per horizontal axis, changing by 0.07-0.10 m/s (rms) within
+    0.5 s, and integrated it left PX4's own position by 0.26-0.36 m within 1 s and 0.68-1.01 m
+    within 3 s. The px4_sitl scenario's estimator must do the same."""
     import numpy as np
 
     from sitl.physics import GpsErrorModel
@@ -269,9 +271,14 @@ def test_estimator_error_wanders_as_px4s_ekf_did_on_sih():
     for lag, horizontal, vertical in ((0.1, 0.013, 0.009), (1.0, 0.107, 0.089), (5.0, 0.323, 0.328), (10.0, 0.401, 0.505)):
         assert abs(rms_change(lag, [0, 1]) - horizontal) < 0.35 * horizontal, lag
         assert abs(rms_change(lag, [2]) - vertical) < 0.35 * vertical, lag
-    # The velocity error is the position error's rate.
+    assert np.all((0.13 <= vel[:, :2].std(axis=0)) & (vel[:, :2].std(axis=0) <= 0.32))
+    k = int(0.5 / step)
+    changed = np.sqrt(((vel[k:, :2] - vel[:-k, :2]) ** 2).mean(axis=0))
+    assert np.all((0.8 * 0.065 < changed) & (changed < 1.2 * 0.10)), changed
+    # Integrated, the velocity leaves the position estimate: a landing that dead-reckons on the
+    # autopilot's velocity drifts by this much against the autopilot's own position.
     drift = np.cumsum(vel[:, :2], axis=0) * step
-    k = int(1.0 / step)
-    moved = err[k:, :2] - err[:-k, :2]
-    integrated = drift[k:] - drift[:-k]
-    assert np.sqrt(((moved - integrated) ** 2).sum(axis=1).mean()) < 0.02
+    for lag, low, high in ((1.0, 0.26, 0.36), (3.0, 0.68, 1.01)):
+        k = int(lag / step)
+        apart = (drift[k:] - drift[:-k]) - (err[k:, :2] - err[:-k, :2])
+        assert 0.8 * low < np.sqrt((apart ** 2).sum(axis=1).mean()) < 1.2 * high, lag

@@ -141,7 +141,11 @@ class SetpointTap(threading.Thread):
         self.companion_addr = None
         self.parser = mavlink.MAVLink(None)
         self.parser.robust_parsing = True
+        self.px4_parser = mavlink.MAVLink(None)
+        self.px4_parser.robust_parsing = True
         self.setpoint_times: list[float] = []
+        # What the companion was told of PX4's local position: (arrival t, time_boot s, x, y, z, vx, vy, vz).
+        self.local: list[tuple[float, ...]] = []
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -153,6 +157,10 @@ class SetpointTap(threading.Thread):
                 if sock is self.px4_side:
                     if self.companion_addr is not None:
                         self.companion_side.sendto(data, self.companion_addr)
+                    for msg in self.px4_parser.parse_buffer(data) or []:
+                        if msg.get_type() == "LOCAL_POSITION_NED":
+                            self.local.append((time.monotonic(), msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z,
+                                               msg.vx, msg.vy, msg.vz))
                     continue
                 self.companion_addr = addr
                 self.px4_side.sendto(data, self.px4_addr)
@@ -188,9 +196,10 @@ class NotInTime(Exception):
     pass
 
 
-def np_save_estimates(path: Path, truth, estimates) -> None:
-    """Both series, for fitting the fake autopilot's estimator-error model."""
-    path.write_text(json.dumps({"truth": truth, "estimates": estimates}))
+def np_save_estimates(path: Path, truth, estimates, local) -> None:
+    """The series, for fitting the fake autopilot's estimator-error model: SIH's truth, PX4's
+    global estimate (ground station) and the local position and velocity the companion was sent."""
+    path.write_text(json.dumps({"truth": truth, "estimates": estimates, "local": local}))
 
 
 def wait(cond, timeout_s: float, what: str) -> None:
@@ -302,8 +311,15 @@ def main() -> int:
             ned = geodetic_to_ned(lat, lon, ground_alt, (pad.latitude_deg, pad.longitude_deg, ground_alt))
             result["true_error_m"] = round(float(math.hypot(ned[0], ned[1])), 4)
             result["true_height_m"] = round(alt - ground_alt, 2)
+            # SIH's ground stops a vehicle only while its net force points down: one that arrives
+            # braking sinks through it (0.5 m seen) and moves on below it. Where the legs would
+            # have stopped it: the first truth sample at the ground.
+            first = next((x for x in truth.samples if x[0] > t_start and x[3] - ground_alt <= 0.02), None)
+            if first is not None:
+                ned = geodetic_to_ned(first[1], first[2], ground_alt, (pad.latitude_deg, pad.longitude_deg, ground_alt))
+                result["true_error_at_ground_m"] = round(float(math.hypot(ned[0], ned[1])), 4)
         result["estimate_error"] = estimate_error(truth.samples, gcs.estimates, t_start)
-        np_save_estimates(out / "estimate_vs_truth.json", truth.samples, gcs.estimates)
+        np_save_estimates(out / "estimate_vs_truth.json", truth.samples, gcs.estimates, tap.local)
         log_text = (out / "companion.log").read_text(errors="replace")
         result["traceback"] = "Traceback" in log_text
         result["outcome"] = next((ln for ln in log_text.splitlines()[::-1] if ln.startswith("outcome:")), None)
