@@ -473,12 +473,21 @@ class EstimationConfig(Strict):
     camera_latency_s: Annotated[float, Field(ge=0, le=1.0)] = 0.0
     """For cameras that give no capture time (OpenCV VideoCapture): exposure-to-arrival delay."""
     pad_motion: Literal["fixed", "moving"] = "fixed"
-    """fixed: the pad stands still, and the estimator gives it no velocity (a glitch close up cannot
-    become a drift that the blind last metre would follow). moving: a pad on a vehicle or a boat;
-    the estimator tracks its velocity and the controller follows it (PX4's LTEST_MODE makes the
-    same choice)."""
+    """fixed: the pad stands still; the estimator gives it only the apparent motion of the
+    autopilot's velocity error (below), which fades within seconds, so a glitch close up cannot
+    become a drift that lasts. moving: a pad on a vehicle or a boat; the estimator tracks its own
+    velocity and the controller follows it (PX4's LTEST_MODE makes the same choice)."""
     target_acceleration_m_s2: NonNegFloat = 0.15
     """How fast a moving pad's velocity may change, m/s^2, 1-sigma (pad_motion: moving)."""
+    autopilot_velocity_error_m_s: tuple[NonNegFloat, NonNegFloat] = (0.2, 0.19)
+    """How far off the autopilot's velocity estimate may be, 1-sigma (horizontal per axis, down).
+    Its velocity loop holds that wrong velocity, so the vehicle drifts by it and even a fixed pad
+    seems to move: the estimator tracks that motion and carries it on while the pad is out of
+    view. PX4 v1.16 EKF2 on SIH's GPS: 0.13-0.32 and 0.19 m/s. (0, 0): an autopilot whose velocity
+    is right (a fixed pad then has no velocity)."""
+    autopilot_velocity_error_time_s: tuple[PositiveFloat, PositiveFloat] = (5.0, 6.0)
+    """How long that error lasts (correlation time, horizontal and down). PX4 SIH: 0.07-0.10 m/s of
+    change within 0.5 s fits 5 s horizontally; 5-7 s down."""
     height_source: Literal["auto", "pnp", "similar_triangles", "rangefinder"] = "auto"
     """Height above the pad: best available source, or one forced."""
 
@@ -491,8 +500,12 @@ class LinkConfig(Strict):
     so that a pilot's mode change is seen within ~0.1 s."""
     position_smoothing_s: NonNegFloat = 10.0
     """Time constant with which the landing's position follows the autopilot's estimate, between
-    which it integrates the autopilot's velocity: PX4's EKF position wanders by decimetres within
-    seconds on GPS, its velocity does not. 0: the autopilot's position as it comes."""
+    which it integrates the autopilot's velocity. 0: the autopilot's position as it comes. On PX4
+    SIH neither is right: its position jumps by centimetres at each GPS fix, its velocity is
+    0.1-0.3 m/s off for seconds (integrated, 0.26-0.36 m off within a second), and the pad
+    estimate takes out what it can of either (estimation.autopilot_velocity_error_m_s). 10 s
+    landed both pads there; 0 landed the ArUco pad closer but the pattern pad not at all
+    (docs/results.md)."""
     connect_timeout_s: PositiveFloat = 15.0
     """Give up if the autopilot is not heard within this time."""
     lost_timeout_s: PositiveFloat = 10.0

@@ -45,6 +45,11 @@ FRAME_WAIT_S = 0.5
 TRACK_ESTABLISHED_HITS = 5
 TRACK_RESET_AFTER_REJECTS = 5
 BORDER_PX = 3.0  # an obstacle box this close to the image border is cut by it
+# The pad out of view, the rangefinder gives its level when the vehicle is this low and this close
+# to the pad's centre (the pad under it, not the ground around it).
+RANGEFINDER_OVER_PAD_MAX_M = 1.5
+RANGEFINDER_OVER_PAD_RADIUS_M = 0.3
+RANGEFINDER_SIGMA_M = 0.03
 # An obstacle box this alike (IoU) to a printed feature the pad detector found is that print...
 PRINT_MATCH_IOU = 0.5
 # ...in a pad frame captured at most this far apart (the vehicle barely moves meanwhile).
@@ -68,7 +73,9 @@ class PerceptionPipeline:
         self.history = history
         self.mount = mount
         self.cfg = estimation or EstimationConfig()
-        self.estimator = TargetEstimator(self.cfg.target_acceleration_m_s2, moving=self.cfg.pad_motion == "moving")
+        self.estimator = TargetEstimator(self.cfg.target_acceleration_m_s2, moving=self.cfg.pad_motion == "moving",
+                                         frame_velocity_sigma_m_s=self.cfg.autopilot_velocity_error_m_s,
+                                         frame_velocity_time_s=self.cfg.autopilot_velocity_error_time_s)
         self.last_frame_t = -math.inf
         self.last_observation: PadObservation | None = None
         self.last_measurement: PadMeasurement | None = None
@@ -119,6 +126,8 @@ class PerceptionPipeline:
         self.frames_processed += 1
         if obs is None or pose is None or not self._track_box(obs):
             self._report_look(image, stamp, None)
+            if pose is not None and r_nb is not None:
+                self._height_over_the_pad(stamp, pose, r_nb, rangefinder)
             if self.recorder is not None:
                 self.recorder.frame(stamp, [], None, None)
             return None
@@ -178,6 +187,19 @@ class PerceptionPipeline:
         if reading is None or abs(reading[0] - stamp) >= RANGEFINDER_MAX_AGE_S:
             return None
         return reading[1]
+
+    def _height_over_the_pad(self, stamp: float, pose, r_nb: np.ndarray, rangefinder_m: float | None) -> None:
+        """The pad out of view right above it (the last half metre): the rangefinder still gives
+        its level. Without it the height above the pad would follow the autopilot's vertical
+        velocity, which PX4's SIH had 0.17 m/s off: the vehicle sank at a "hold" of its height."""
+        level = rangefinder_level_m(rangefinder_m, _tilt(r_nb))
+        if level is None or level > RANGEFINDER_OVER_PAD_MAX_M:
+            return
+        with self._lock:
+            est = self.estimator.estimate(stamp)
+            if est is None or np.linalg.norm(est.position_ned[:2] - pose.position_ned[:2]) > RANGEFINDER_OVER_PAD_RADIUS_M:
+                return
+            self.estimator.add_height(stamp, pose.position_ned[2] + level, RANGEFINDER_SIGMA_M)
 
     def _camera_height_hint(self, r_nb: np.ndarray, rangefinder_m: float | None) -> float | None:
         """The camera's height above the pad's plane by the rangefinder, which lets the detector

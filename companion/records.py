@@ -70,6 +70,9 @@ class FlightRecorder:
                "sp": [round(setpoint.north_m_s, 3), round(setpoint.east_m_s, 3), round(setpoint.down_m_s, 3)]}
         if estimate is not None:
             obj["pad"] = [round(float(v), 3) for v in estimate.position_ned]
+            # The pad's apparent motion in the landing's frame (the autopilot's velocity error, or
+            # a moving pad's own), as the controller fed it forward.
+            obj["pad_v"] = [round(float(v), 3) for v in (*estimate.velocity_ne, estimate.velocity_down_m_s)]
         self._write(obj)
 
     def obstacles(self, capture_t: float, detections: list, tracks: list, printed: list = ()) -> None:

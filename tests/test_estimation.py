@@ -164,3 +164,37 @@ def test_the_detector_is_told_the_cameras_height_by_the_rangefinder_only():
     pipe.process(image, 3.0)  # fresh, but rolled 20 deg
     assert detector.heights[0] == pytest.approx(5.0)
     assert detector.heights[1:] == [None, None, None]
+
+
+def test_a_fixed_pad_in_a_drifting_frame_is_carried_on_out_of_view():
+    """The landing's frame moves over the ground at the autopilot's velocity error (PX4 SIH:
+    0.1-0.3 m/s for seconds), so a fixed pad drifts in it. Tracked as the frame's drift, the pad
+    is where the estimate says 0.4 s after it left the view (the final descent); a still-frame
+    model leaves it behind by the drift."""
+    def run(frame_sigma):
+        rng = np.random.default_rng(1)
+        est = TargetEstimator(frame_velocity_sigma_m_s=frame_sigma)
+        for k in range(90):
+            t = k / 30
+            est.add(meas(t, 2 + 0.25 * t + rng.normal(0, 0.01), -1 - 0.15 * t + rng.normal(0, 0.01), sigma=0.015))
+        t = 89 / 30 + 0.4
+        return est.estimate(t), np.array([2 + 0.25 * t, -1 - 0.15 * t])
+
+    e, truth = run((0.2, 0.19))
+    assert np.linalg.norm(e.position_ned[:2] - truth) < 0.03
+    assert e.velocity_ne == pytest.approx([0.25, -0.15], abs=0.05)
+    still, truth = run((0.0, 0.0))
+    assert np.linalg.norm(still.position_ned[:2] - truth) > 0.1
+
+
+def test_the_rangefinder_gives_the_pads_level_out_of_view_and_a_reading_off_the_pad_is_refused():
+    est = TargetEstimator(frame_velocity_sigma_m_s=(0.2, 0.19))
+    for k in range(30):
+        est.add(meas(k / 30, 1.0, 1.0, d=0.0, sigma=0.02))
+    # The vehicle sank unseen: the rangefinder puts the pad 8 cm higher in the frame than the
+    # estimate (the vertical velocity error moved the frame).
+    for k in range(10):
+        assert est.add_height(1.0 + k / 30, -0.08, 0.03)
+    assert est.estimate(1.3).position_ned[2] == pytest.approx(-0.08, abs=0.02)
+    # Something under the rangefinder (a box on the pad, 0.4 m tall) is not the pad's level.
+    assert est.add_height(1.4, -0.48, 0.03) is False

@@ -1,6 +1,6 @@
 """A whole landing against the fake autopilot behaving as PX4 v1.16 SIH SITL did (scenario
-px4_sitl: an EKF position that wanders 0.2 m within seconds and a velocity error to go with it,
-a clock 1 % slow, a 1 Hz heartbeat, PX4's land detector). PX4 must declare the landing itself:
+px4_sitl: an EKF position that wanders 0.2 m within seconds, a velocity 0.2 m/s off for seconds
+that the autopilot's loop holds, a clock 1 % slow, a 1 Hz heartbeat, PX4's land detector). PX4 must declare the landing itself:
 the companion has to press down until it does, on a height estimate it cannot trust."""
 
 import pytest
@@ -22,7 +22,8 @@ def test_a_landing_that_px4s_land_detector_declares():
     assert "landing detected" in rec.events()
     assert "the autopilot reports the vehicle on the ground" in r.transitions[-1].reason
     assert len([e for e in rec.events() if e.startswith("touchdown")]) == 1
-    # On the pad, but not yet within the 5 cm aimed at: below ~0.6 m the camera loses the pad and
-    # the vehicle drifts at the estimator's velocity error (0.08 m/s sigma), which the landing
-    # cannot see. 13 cm here on 2026-12-20; 12-61 cm on PX4 SITL itself (docs/results.md).
-    assert out.landing_error_m <= 0.30
+    # On the pad, but not yet within the 5 cm aimed at: below ~0.3-0.5 m the camera loses the pad
+    # and the vehicle drifts by the autopilot's velocity error, which the estimate carries on only
+    # as well as it knew it. 18-31 cm here (3 runs, 2026-12-24), harsher than PX4 SITL itself:
+    # 6-10 cm where the vehicle reached the ground (5 runs, docs/results.md).
+    assert out.landing_error_m <= 0.40

@@ -63,6 +63,7 @@ TOUCHDOWN_MIN_DESCENT_S = 0.6
 TOUCHDOWN_LATE_S = 0.5  # past the time the commit height takes at the touchdown speed, plus this
 TOUCHDOWN_PAUSE_BUDGET_S = 2.0  # gust pauses in the final descent, all together
 COMMIT_WAIT_S = 1.0  # centred below the commit height, the drift rule waited on this long at most
+BLIND_RISE_SPEED_M_S = 0.2  # below the commit height, not committed and the pad out of view: back up
 # The autopilot should declare the landing within about LNDMC_TRIG_TIME (1 s) of contact; if it
 # has not after this, its LAND mode finishes on the ground (not a blind landing: we are down).
 CONTACT_HANDOVER_S = 5.0
@@ -601,7 +602,9 @@ class LandingStateMachine:
         if height < self.m.touchdown.commit_height_m:
             # Below the commit height and not committed: wait there, centring, until the commit
             # rule holds (COMMIT_WAIT_S at most once centred); lower down the camera loses the pad.
-            vz = min(vz, 0.0)
+            # Waiting blind is drifting blind (the autopilot's velocity error moves the vehicle
+            # decimetres a second, unseen): out of view, rise back into it.
+            vz = min(vz, 0.0) if est.age(self.now()) < d.max_estimate_age_s else -BLIND_RISE_SPEED_M_S
         await self.send(np.array([vel_h[0], vel_h[1], vz]), self.pad_heading_deg())
 
     async def run_state_safety_hold(self) -> None:
@@ -672,7 +675,10 @@ class LandingStateMachine:
         # would never let the autopilot declare the landing.
         due_s = self.ctx.commit_height_m / speed + TOUCHDOWN_LATE_S
         due_down = self.ctx.descended_s > due_s or self.elapsed() > due_s + TOUCHDOWN_PAUSE_BUDGET_S
-        pause = (not due_down and height > TOUCHDOWN_NO_PAUSE_BELOW_M
+        # Only a push that the camera sees pauses: out of view the error shown is the estimate's
+        # drift as much as the vehicle's, and a pause there is more time drifting blind.
+        seen = est.age(self.now()) < self.m.descent.max_estimate_age_s
+        pause = (seen and not due_down and height > TOUCHDOWN_NO_PAUSE_BELOW_M
                  and not self.centering.inside_cone(error, height))
         if due_down:
             vel_h = np.zeros(2)  # nothing sideways on legs that may be down (it would slide)
