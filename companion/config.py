@@ -498,14 +498,12 @@ class LinkConfig(Strict):
     heartbeat_rate_hz: Annotated[float, Field(ge=1, le=50)] = 10.0
     """Asked of the autopilot (HEARTBEAT, and CURRENT_MODE on PX4, which keeps HEARTBEAT at 1 Hz)
     so that a pilot's mode change is seen within ~0.1 s."""
-    position_smoothing_s: NonNegFloat = 10.0
-    """Time constant with which the landing's position follows the autopilot's estimate, between
-    which it integrates the autopilot's velocity. 0: the autopilot's position as it comes. On PX4
-    SIH neither is right: its position jumps by centimetres at each GPS fix, its velocity is
-    0.1-0.3 m/s off for seconds (integrated, 0.26-0.36 m off within a second), and the pad
-    estimate takes out what it can of either (estimation.autopilot_velocity_error_m_s). 10 s
-    landed both pads there; 0 landed the ArUco pad closer but the pattern pad not at all
-    (docs/results.md)."""
+    position_smoothing_s: NonNegFloat = 0.0
+    """0: the landing's position is the autopilot's estimate as it comes. Above 0: it integrates
+    the autopilot's velocity, pulled toward its position with this time constant. Not for PX4:
+    its velocity is 0.1-0.3 m/s off for seconds (SIH), so the integral leaves the truth by
+    0.26-0.36 m within a second where its position moves 11 cm; only for an autopilot whose
+    velocity is better than its position."""
     connect_timeout_s: PositiveFloat = 15.0
     """Give up if the autopilot is not heard within this time."""
     lost_timeout_s: PositiveFloat = 10.0

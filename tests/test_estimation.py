@@ -198,3 +198,16 @@ def test_the_rangefinder_gives_the_pads_level_out_of_view_and_a_reading_off_the_
     assert est.estimate(1.3).position_ned[2] == pytest.approx(-0.08, abs=0.02)
     # Something under the rangefinder (a box on the pad, 0.4 m tall) is not the pad's level.
     assert est.add_height(1.4, -0.48, 0.03) is False
+
+
+def test_the_autopilots_velocity_error_is_measured_against_its_position_and_starts_again_after_a_silence():
+    from companion.estimation.vehicle_state import AutopilotVelocityError
+
+    rng = np.random.default_rng(2)
+    witness = AutopilotVelocityError(window_s=0.5)
+    assert np.all(np.isnan(witness.update(0.0, [0, 0, 0], [0.5, 0.0, 0.0])))
+    for k in range(1, 30):
+        # It says 0.5 m/s north and nothing east; its position moves 0.3 m/s north, 0.1 m/s west.
+        e = witness.update(k / 30, [0.3 * k / 30 + rng.normal(0, 0.005), -0.1 * k / 30, 0.0], [0.5, 0.0, 0.0])
+    assert e == pytest.approx([0.2, 0.1, 0.0], abs=0.03)
+    assert np.all(np.isnan(witness.update(5.0, [9.0, 9.0, 0.0], [0.0, 0.0, 0.0])))  # 4 s of silence

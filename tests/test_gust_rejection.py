@@ -99,3 +99,57 @@ def test_gust_rejection_brings_the_touchdown_closer_in_gusts():
     assert np.median(with_) < 0.7 * np.median(without)
     assert np.median(with_) < 0.03
     assert with_.max() < 0.75 * without.max()
+
+
+def _final_descent_error_with_a_wrong_autopilot_velocity_m(seed: int, corrected: bool) -> float:
+    """The last 2 m over a fixed pad at the origin in calm air, with the autopilot's velocity
+    estimate off as PX4's was on SIH (Gauss-Markov, 0.2 m/s per axis, 5 s): its loop holds the
+    wrong velocity to the setpoint. corrected: the controller adds that error, as measured from
+    the autopilot's position (1 cm noisy, 30 Hz) and velocity. The pad is seen down to 0.3 m;
+    below, the controller acts on the last error it saw."""
+    from companion.estimation.vehicle_state import AutopilotVelocityError
+    from sitl.physics import GaussMarkov
+
+    rng = np.random.default_rng(seed)
+    af = Airframe()
+    error_model = GaussMarkov(0.2, 5.0, 2, rng)
+    truth = VehicleTruth(pos=np.array([0.0, 0.0, -2.0 - af.gear_height_m]), on_ground=False)
+    vehicle = Multicopter(af, truth)
+    ctl = CenteringController(DescentConfig(), VehicleConfig())
+    witness = AutopilotVelocityError()
+    dt, t, next_step, next_telemetry, setpoint = 0.005, 0.0, 0.0, 0.0, np.zeros(3)
+    seen, measured = np.zeros(2), np.zeros(3)
+    while not truth.on_ground and t < 30.0:
+        bias = np.array([*error_model.step(dt), 0.0])
+        vehicle.step(dt, setpoint, 0.0, None, np.zeros(3), truth.vel + bias, True)
+        t += dt
+        if t >= next_telemetry:
+            next_telemetry += 1 / 30
+            measured = witness.update(t, truth.pos + rng.normal(0.0, 0.01, 3), truth.vel + bias)
+        if t >= next_step:
+            next_step += STEP_S
+            height = -truth.pos[2] - af.gear_height_m
+            if height > 0.3:
+                seen = -truth.pos[:2] + rng.normal(0.0, 0.01, 2)
+            offset = measured[:2] if corrected and np.all(np.isfinite(measured)) else np.zeros(2)
+            vel_h = ctl.command(t, seen, height, np.zeros(2), truth.vel + bias, offset)
+            # A steady descent (the drift, not the phases' waiting, is under test), 0.8 m/s below 0.5 m.
+            vz = 0.8 if height < 0.5 else ctl.descent_speed(height)
+            setpoint = np.array([vel_h[0], vel_h[1], vz])
+    assert truth.on_ground
+    return float(np.linalg.norm(truth.pos[:2]))
+
+
+def test_an_autopilot_velocity_that_is_off_is_measured_from_its_position_and_added():
+    """PX4 SIH drifted 0.3-0.5 m in its last half metre: its velocity loop held a velocity
+    estimate 0.2 m/s off. Measured against the slope of the autopilot's position and added to the
+    setpoint, that error no longer moves the vehicle."""
+    seeds = range(16)
+    left = np.array([_final_descent_error_with_a_wrong_autopilot_velocity_m(s, False) for s in seeds])
+    corrected = np.array([_final_descent_error_with_a_wrong_autopilot_velocity_m(s, True) for s in seeds])
+    print(f"\nmedian {np.median(left):.3f} -> {np.median(corrected):.3f} m, "
+          f"worst {left.max():.3f} -> {corrected.max():.3f} m")
+    # (2026-12-24: median 15.6 -> 6.1 cm, worst 62 -> 10 cm; what is left is the blind last 0.3 m
+    # on a frozen error and the half-second window's lag)
+    assert np.median(corrected) < 0.5 * np.median(left)
+    assert np.median(corrected) < 0.08 and corrected.max() < 0.15

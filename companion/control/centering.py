@@ -14,6 +14,9 @@ from .pid import Pid
 GOTO_GAIN_PER_S = 0.8
 HORIZONTAL_SPEED_PER_M_HEIGHT = 0.4  # near the pad, slower lateral moves
 MIN_CENTRING_SPEED_M_S = 0.4
+# The autopilot's velocity error is added to the setpoint up to this (PX4 SIH: 0.13-0.33 m/s rms
+# per axis; more than this is a failing estimator, not one to follow).
+MAX_VELOCITY_ERROR_CORRECTION_M_S = 0.8
 
 
 @dataclass(frozen=True)
@@ -68,13 +71,23 @@ class CenteringController:
         return self.pid.step(t, error_ne)
 
     def command(self, t: float, error_ne: np.ndarray, height_m: float, pad_velocity_ne: np.ndarray,
-                vehicle_velocity_ne: np.ndarray) -> np.ndarray:
+                vehicle_velocity_ne: np.ndarray, velocity_error_ne=(0.0, 0.0)) -> np.ndarray:
         """Horizontal velocity setpoint over the pad: the pad's own velocity fed forward, the PID on
-        the error, less the gust push the autopilot has not taken out."""
-        wanted = np.asarray(pad_velocity_ne, float) + self.horizontal(t, error_ne, height_m)
-        if self.gust is None:
-            return wanted
-        return self.gust.correct(t, wanted, vehicle_velocity_ne, self.vehicle.max_horizontal_speed_m_s)
+        the error, less the gust push the autopilot has not taken out, plus the error of the
+        autopilot's velocity (its loop holds the setpoint against that velocity, so the vehicle
+        would move at the setpoint less the error).
+        vehicle_velocity_ne: the autopilot's velocity estimate."""
+        offset = np.asarray(velocity_error_ne, float)[:2]
+        norm = float(np.linalg.norm(offset))
+        if norm > MAX_VELOCITY_ERROR_CORRECTION_M_S:
+            offset = offset * (MAX_VELOCITY_ERROR_CORRECTION_M_S / norm)
+        # The offset goes in before the gust observer: it models the loop on the setpoint sent.
+        wanted = np.asarray(pad_velocity_ne, float) + self.horizontal(t, error_ne, height_m) + offset
+        limit = self.vehicle.max_horizontal_speed_m_s
+        if self.gust is not None:
+            return self.gust.correct(t, wanted, vehicle_velocity_ne, limit)
+        speed = float(np.linalg.norm(wanted))
+        return wanted * (limit / speed) if speed > limit else wanted
 
     def inside_cone(self, error_ne: np.ndarray, height_m: float) -> bool:
         return float(np.linalg.norm(error_ne)) <= self.cone_radius(height_m)

@@ -7,6 +7,10 @@ runs a first-order model of the autopilot's loop (time constant `velocity_respon
 setpoints sent, takes the measured velocity minus the model's as the push, low-passes it, and
 the controller commands against it: a disturbance observer on the autopilot's velocity loop.
 The model takes the loop's lag out, so a setpoint change is not taken for a push.
+
+The measured velocity is the autopilot's own estimate, which its loop holds to the setpoint:
+what that estimate gets wrong (PX4 SIH: 0.1-0.3 m/s for seconds) the observer cannot see; the
+controller adds it apart (Telemetry.velocity_error_ned, from the slope of the position).
 """
 
 from __future__ import annotations

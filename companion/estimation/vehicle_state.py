@@ -99,6 +99,37 @@ class SmoothedPosition:
         return self.value.copy()
 
 
+class AutopilotVelocityError:
+    """How far off the autopilot's velocity estimate is: its mean over the last window_s less the
+    slope of its position over the same window (the same window, so that neither lags the other
+    in a manoeuvre). PX4's EKF2 on SIH reported a velocity 0.13-0.33 m/s off (rms per axis) for
+    seconds, which its own loop holds to the setpoint, so the vehicle drifts by it; the slope of
+    its position over 0.5 s was 0.05-0.09 m/s off: the position is the better witness of how the
+    vehicle really moves."""
+
+    def __init__(self, window_s: float = 0.5):
+        self.window_s = window_s
+        self._samples: deque[tuple[float, np.ndarray, np.ndarray]] = deque()
+
+    def update(self, t: float, position, velocity) -> np.ndarray:
+        """Add the autopilot's position and velocity (NED) at time t; the velocity's error (m/s),
+        NaN until the window holds samples over half of it."""
+        s = self._samples
+        if s and (t < s[-1][0] or t - s[-1][0] > self.window_s):
+            s.clear()  # a silence or a clock step: start again
+        s.append((t, np.asarray(position, float), np.asarray(velocity, float)))
+        while s[-1][0] - s[0][0] > self.window_s:
+            s.popleft()
+        if len(s) < 3 or s[-1][0] - s[0][0] < 0.5 * self.window_s:
+            return np.full(3, math.nan)
+        ts = np.array([x[0] for x in s])
+        ps = np.array([x[1] for x in s])
+        vs = np.array([x[2] for x in s])
+        ts -= ts.mean()
+        slope = (ts @ (ps - ps.mean(axis=0))) / float(ts @ ts)
+        return vs.mean(axis=0) - slope
+
+
 class StateHistory:
     def __init__(self, horizon_s: float = HISTORY_S):
         self.position = TimeSeries(horizon_s)

@@ -230,6 +230,16 @@ class LandingStateMachine:
             return None
         return est
 
+    def velocity_error(self) -> np.ndarray:
+        """How far off the autopilot's velocity is (NED, m/s; zero where unknown): its loop holds
+        the setpoint against it, so the vehicle moves at the setpoint less this."""
+        e = np.asarray(self.link.telemetry.velocity_error_ned, float)
+        return e if np.all(np.isfinite(e)) else np.zeros(3)
+
+    def centring_command(self, error: np.ndarray, height: float, est) -> np.ndarray:
+        return self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned,
+                                      self.velocity_error()[:2])
+
     def height_above_pad(self) -> float:
         est = self.pipeline.estimate
         pos = self.position()
@@ -542,7 +552,7 @@ class LandingStateMachine:
         pos = self.position()
         error = est.position_ned[:2] - pos[:2]
         height = self.height_above_pad()
-        vel_h = self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned)
+        vel_h = self.centring_command(error, height, est)
         if not est.heading_known:
             # The pad's heading shows only from closer (the pattern pad's triangle): descend, centred.
             floor = al.heading_search_min_height_m
@@ -581,7 +591,7 @@ class LandingStateMachine:
         error = est.position_ned[:2] - pos[:2]
         # The pad's own velocity (a pad on a moving vehicle) is fed forward, the PID closes the rest
         # and the gust observer takes out the push the autopilot's loop has not.
-        vel_h = self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned)
+        vel_h = self.centring_command(error, height, est)
         centred = self.centering.inside_cone(error, height)
         certain = est.horizontal_sigma_m < self.centering.cone_radius(height)
         recent = blind or est.age(self.now()) < d.max_estimate_age_s
@@ -589,7 +599,8 @@ class LandingStateMachine:
             # Commit only if, drifting as it is now, the vehicle would still touch down centred:
             # gusts move it during the last half metre too.
             t_go = height / self.m.touchdown.speed_m_s
-            drift = (np.array(self.link.telemetry.velocity_ned[:2]) - est.velocity_ne) * t_go
+            moving = np.asarray(self.link.telemetry.velocity_ned[:2], float) - self.velocity_error()[:2]
+            drift = (moving - est.velocity_ne) * t_go
             # Waiting below the commit height is waiting blind (the pad leaves the view there), so
             # the wait for a calm moment is short.
             self.ctx.below_commit_since = self.ctx.below_commit_since or self.now()
@@ -666,7 +677,7 @@ class LandingStateMachine:
             await self.send(np.array([0.0, 0.0, speed]), self.pad_heading_deg())
             return
         error = est.position_ned[:2] - pos[:2]
-        vel_h = self.centering.command(self.now(), error, height, est.velocity_ne, self.link.telemetry.velocity_ned)
+        vel_h = self.centring_command(error, height, est)
         # A gust that pushes the vehicle well off the pad pauses the final descent until it is
         # back. Not once it has descended for longer than the commit height takes: by then the
         # legs are all but down, and the height estimate (the autopilot's, blind) cannot tell.

@@ -27,7 +27,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryA
 from ..config import LinkConfig
 from ..control.centering import VelocitySetpoint
 from ..errors import LinkError
-from ..estimation.vehicle_state import SmoothedPosition, StateHistory
+from ..estimation.vehicle_state import AutopilotVelocityError, SmoothedPosition, StateHistory
 
 log = logging.getLogger(__name__)
 
@@ -97,6 +97,11 @@ class Telemetry:
     """The landing's position: the autopilot's, smoothed (LinkConfig.position_smoothing_s)."""
     autopilot_position_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
     velocity_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    """The autopilot's velocity estimate: what its velocity loop holds the setpoint against."""
+    velocity_error_ned: tuple[float, float, float] = (math.nan, math.nan, math.nan)
+    """How far off velocity_ned is, by the slope of the autopilot's own position over the last
+    half second (PX4 SIH: 0.1-0.3 m/s for seconds). The vehicle really moves at velocity_ned less
+    this."""
     local_t: float = -math.inf
     yaw: float = math.nan
     attitude_t: float = -math.inf
@@ -143,6 +148,7 @@ class MavsdkLink:
         self.failsafe_text_t = -math.inf
         self._px4 = False  # CURRENT_MODE is read as PX4's custom modes only
         self._smoothing = SmoothedPosition(cfg.position_smoothing_s) if cfg.position_smoothing_s > 0 else None
+        self._velocity_error = AutopilotVelocityError()
         self._heard_any = False
 
     # ------------------------------------------------------------------ connection
@@ -350,6 +356,7 @@ class MavsdkLink:
         pos = (pv.position.north_m, pv.position.east_m, pv.position.down_m)
         vel = (pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s)
         self.telemetry.autopilot_position_ned = pos
+        self.telemetry.velocity_error_ned = tuple(float(x) for x in self._velocity_error.update(now, pos, vel))
         if self._smoothing is not None:
             pos = tuple(float(x) for x in self._smoothing.update(now, pos, vel))
         self.telemetry.position_ned = pos

@@ -303,7 +303,9 @@ def main() -> int:
                 wait(lambda: not gcs.armed, 20, "disarm after the landing")
             except NotInTime as exc:
                 result["error"] = str(exc)
-        result["px4_landed"] = gcs.landed_t is not None
+        # PX4's EXTENDED_SYS_STATE may say "on ground" only after the disarm's heartbeat: its
+        # "Landing detected" text counts too.
+        result["px4_landed"] = gcs.landed_t is not None or any("Landing detected" in t for t in gcs.texts)
         result["px4_disarmed"] = not gcs.armed
         # Where it came down, by SIH's truth: the last truth sample (on the ground).
         if truth.samples:
