@@ -22,8 +22,7 @@ def test_a_landing_that_px4s_land_detector_declares():
     assert "landing detected" in rec.events()
     assert "the autopilot reports the vehicle on the ground" in r.transitions[-1].reason
     assert len([e for e in rec.events() if e.startswith("touchdown")]) == 1
-    # On the pad, but not yet within the 5 cm aimed at: below ~0.3-0.5 m the camera loses the pad
-    # and the vehicle drifts by the autopilot's velocity error, which the estimate carries on only
-    # as well as it knew it. 18-31 cm here (3 runs, 2026-12-24), harsher than PX4 SITL itself:
-    # 6-10 cm where the vehicle reached the ground (5 runs, docs/results.md).
-    assert out.landing_error_m <= 0.40
+    # On the pad, not yet within the 5 cm aimed at: below ~0.3-0.5 m the camera loses the pad, and
+    # the autopilot's velocity error (0.2 m/s) is taken out only as well as the slope of its
+    # position shows it. 2.8, 10.7 and 10.1 cm here (2026-12-24); 5.3-5.6 cm on PX4 SITL itself.
+    assert out.landing_error_m <= 0.20
