@@ -191,7 +191,7 @@ class PerceptionPipeline:
     def _height_over_the_pad(self, stamp: float, pose, r_nb: np.ndarray, rangefinder_m: float | None) -> None:
         """The pad out of view right above it (the last half metre): the rangefinder still gives
         its level. Without it the height above the pad would follow the autopilot's vertical
-        velocity, which PX4's SIH had 0.17 m/s off: the vehicle sank at a "hold" of its height."""
+        velocity, which PX4's SIH had 0.19 m/s off: the vehicle sank at a "hold" of its height."""
         level = rangefinder_level_m(rangefinder_m, _tilt(r_nb))
         if level is None or level > RANGEFINDER_OVER_PAD_MAX_M:
             return

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import DescentConfig, VehicleConfig
-from .gust import GustObserver
+from .gust import GustObserver, limit_norm
 from .pid import Pid
 
 GOTO_GAIN_PER_S = 0.8
@@ -77,17 +77,13 @@ class CenteringController:
         autopilot's velocity (its loop holds the setpoint against that velocity, so the vehicle
         would move at the setpoint less the error).
         vehicle_velocity_ne: the autopilot's velocity estimate."""
-        offset = np.asarray(velocity_error_ne, float)[:2]
-        norm = float(np.linalg.norm(offset))
-        if norm > MAX_VELOCITY_ERROR_CORRECTION_M_S:
-            offset = offset * (MAX_VELOCITY_ERROR_CORRECTION_M_S / norm)
+        offset = limit_norm(np.asarray(velocity_error_ne, float)[:2], MAX_VELOCITY_ERROR_CORRECTION_M_S)
         # The offset goes in before the gust observer: it models the loop on the setpoint sent.
         wanted = np.asarray(pad_velocity_ne, float) + self.horizontal(t, error_ne, height_m) + offset
         limit = self.vehicle.max_horizontal_speed_m_s
         if self.gust is not None:
             return self.gust.correct(t, wanted, vehicle_velocity_ne, limit)
-        speed = float(np.linalg.norm(wanted))
-        return wanted * (limit / speed) if speed > limit else wanted
+        return limit_norm(wanted, limit)
 
     def inside_cone(self, error_ne: np.ndarray, height_m: float) -> bool:
         return float(np.linalg.norm(error_ne)) <= self.cone_radius(height_m)

@@ -20,6 +20,12 @@ import numpy as np
 MAX_GAP_S = 0.5  # a longer pause between steps (another phase ran) starts the estimate afresh
 
 
+def limit_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """v, scaled down to length limit if it is longer."""
+    norm = float(np.linalg.norm(v))
+    return v * (limit / norm) if norm > limit else v
+
+
 class GustObserver:
     def __init__(self, response_s: float, filter_s: float, max_correction_m_s: float):
         self.response_s = response_s
@@ -40,9 +46,9 @@ class GustObserver:
         dt = None if self._last_t is None else t - self._last_t
         if not np.all(np.isfinite(v)):  # no velocity reading (yet): nothing to correct with
             self.reset()
-            return self._limited(np.asarray(setpoint_ne, float)[:2], limit_m_s)
+            return limit_norm(np.asarray(setpoint_ne, float)[:2], limit_m_s)
         if dt is not None and dt <= 0.0:  # a second call in the same tick: the same correction
-            return self._limited(np.asarray(setpoint_ne, float)[:2] - self.push_ne, limit_m_s)
+            return limit_norm(np.asarray(setpoint_ne, float)[:2] - self.push_ne, limit_m_s)
         if dt is None or dt > MAX_GAP_S or self._model_ne is None:
             self.push_ne = np.zeros(2)
             self._model_ne = v.copy()
@@ -52,12 +58,7 @@ class GustObserver:
             norm = float(np.linalg.norm(self.push_ne))
             if norm > self.max_correction_m_s:
                 self.push_ne *= self.max_correction_m_s / norm
-        command = self._limited(np.asarray(setpoint_ne, float)[:2] - self.push_ne, limit_m_s)
+        command = limit_norm(np.asarray(setpoint_ne, float)[:2] - self.push_ne, limit_m_s)
         self._last_command = command.copy()
         self._last_t = t
         return command
-
-    @staticmethod
-    def _limited(v: np.ndarray, limit_m_s: float) -> np.ndarray:
-        speed = float(np.linalg.norm(v))
-        return v * (limit_m_s / speed) if speed > limit_m_s else v

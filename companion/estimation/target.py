@@ -7,7 +7,7 @@ predicted forward to the time it is asked for, so the controller acts on where t
 
 Even a fixed pad moves in the landing's frame: that frame is the autopilot's position
 estimate, which between its GPS corrections follows the autopilot's velocity, and that
-velocity is off (PX4 EKF2 on SIH: 0.13-0.32 m/s per horizontal axis for seconds, 0.17 m/s
+velocity is off (PX4 EKF2 on SIH: 0.13-0.32 m/s per horizontal axis for seconds, 0.19 m/s
 down). The autopilot's velocity loop holds the wrong velocity, so the vehicle really moves by
 that error while "holding still", and the pad seems to move the other way. The velocity state
 is that apparent motion, a first-order Gauss-Markov process (sigma, correlation time); below
@@ -154,6 +154,12 @@ class TargetEstimator:
         q[2, 2] += VERTICAL_NOISE_M2_S * dt
         return q
 
+    def _predict_to(self, t: float) -> None:
+        """The filter's state moved on to t (not back: a late measurement is fused where it is)."""
+        if t > self._t:
+            self._kf.predict(F=self._transition(t - self._t), Q=self._process_noise(t - self._t))
+            self._t = t
+
     def _start(self, m: PadMeasurement) -> None:
         kf = KalmanFilter(dim_x=6, dim_z=3)
         kf.x = np.array([*m.pad_ned, 0.0, 0.0, 0.0]).reshape(6, 1)
@@ -176,10 +182,7 @@ class TargetEstimator:
             self._start(m)
             return True
         kf = self._kf
-        dt = m.t - self._t
-        if dt > 0:
-            kf.predict(F=self._transition(dt), Q=self._process_noise(dt))
-            self._t = m.t
+        self._predict_to(m.t)
         kf.R = np.eye(3) * m.sigma_m**2
         z = m.pad_ned.reshape(3, 1)
         innovation = z - kf.H @ kf.x
@@ -212,9 +215,7 @@ class TargetEstimator:
         kf = self._kf
         if kf is None or t < self._t:
             return False
-        if t > self._t:
-            kf.predict(F=self._transition(t - self._t), Q=self._process_noise(t - self._t))
-            self._t = t
+        self._predict_to(t)
         h = np.zeros((1, 6))
         h[0, 2] = 1.0
         r = np.array([[sigma_m**2]])
