@@ -1,8 +1,9 @@
 """The simulated downward camera: frames rendered from the true vehicle pose.
 
 It runs in a process of its own, like a camera is a device of its own: it reads the truth that
-the fake autopilot publishes, renders the pad and ground through the true camera model
-(intrinsics, distortion, mount), applies the scenario's impairments (lighting changes, blur,
+the fake autopilot publishes, renders the pad, the ground, the obstacles and the shadows (the
+vehicle's own too, from its true position) through the true camera model (intrinsics,
+distortion, mount), applies the scenario's impairments (lighting changes, blur,
 sensor noise, blackouts, latency and jitter) and hands the frames over through shared memory.
 The companion reads them through the same FrameSource interface as a real camera, and never
 sees the truth.
@@ -48,7 +49,8 @@ class CameraSimulator:
         self.cfg = cfg
         self.mount = mount
         obstacles = scenario.obstacles if scenario is not None else ()
-        self.renderer = SceneRenderer(camera, pad, pad_ned, pad_heading, seed=seed, obstacles=obstacles)
+        world = {"sun": scenario.sun, "ground": scenario.ground, "clouds": scenario.clouds} if scenario is not None else {}
+        self.renderer = SceneRenderer(camera, pad, pad_ned, pad_heading, seed=seed, obstacles=obstacles, **world)
         self.ground_truth = GroundTruthDetections(obstacles, scenario.detector, camera.width, camera.height, seed) \
             if scenario is not None else None
         rng = np.random.default_rng(seed + 1)
@@ -62,6 +64,7 @@ class CameraSimulator:
         self._in_flight: deque = deque()  # (deliver_at, image, capture_time)
         self._last_delivery = 0.0
         self._t0 = None
+        self._truth_t0: float | None = None  # the world's time (sun, clouds) counts from the first frame
         self._blackout_until: dict[int, float] = {}
         self.frames_rendered = 0
 
@@ -97,12 +100,15 @@ class CameraSimulator:
         stamp = time.monotonic()
         if self._t0 is None:
             self._t0 = stamp
+            self._truth_t0 = truth.t
         pose = camera_pose(truth.pos, truth.roll, truth.pitch, truth.yaw, self.mount.offset_frd_m, self.mount.yaw_deg)
         dets = []
         if self._blacked_out(stamp, -truth.pos[2]):
             img = np.full((self.renderer.camera.height, self.renderer.camera.width, 3), 3, np.uint8)
         else:
-            img = self.renderer.render(pose, truth.pad_ned, truth.obstacles)
+            # The vehicle's shadow is drawn where the vehicle truly is.
+            img = self.renderer.render(pose, truth.pad_ned, truth.obstacles, t=truth.t - self._truth_t0,
+                                       vehicle=(truth.pos, truth.yaw))
             if self.ground_truth is not None:
                 dets = self.ground_truth.frame(truth.obstacles, lambda pts: self._project(pose, pts), self._distort)
         img = self._impair(img, stamp - self._t0)

@@ -1,5 +1,6 @@
-"""Obstacles in the simulated world: where they are (scripted paths), what they look like (real
-photographs of people, drawn cars and boxes) and what a perfect detector would report.
+"""Obstacles in the simulated world: where they are (scripted paths), what they look like (solid
+prisms: people with real photographs on their sides, drawn cars and boxes) and what a perfect
+detector would report.
 
 The fake autopilot's process moves them (it knows the vehicle's true height, which starts
 them) and publishes their places with the vehicle's truth; the camera process draws them and,
@@ -9,6 +10,7 @@ for the ground-truth detector, projects their footprints into the image.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -156,25 +158,49 @@ def footprint_corners(centre_ne, heading: float, size: tuple[float, float]) -> n
 
 # ----------------------------------------------------------------------------- looks
 
+# A person's body: chest to back, shoulder to shoulder (the footprint around it stays o.size).
+PERSON_BODY_M = (0.3, 0.5)
+PERSON_PHOTO_COLUMNS = {"camera": (0.0, 0.64), "astronaut": (0.18, 0.84)}  # where the person is (fraction of width)
+PERSON_TORSO_FRACTION = 0.58  # of the height: head to hips is the photograph, below it the legs
+PERSON_HEAD_M = (0.21, 0.17)  # seen from above: front to back, across
+LYING_PERSON_THICKNESS_M = 0.25
+HAIR_BGR = (35, 42, 55)
+CAR_COLOURS_BGR = [(40, 40, 160), (170, 170, 175), (30, 30, 30), (150, 90, 30)]
+CAR_GLASS_BGR = (35, 30, 25)
+CAR_BODY_HEIGHT_FRACTION = 0.62  # the body below the windows; the cabin above it
+CAR_CABIN_LENGTH_FRACTION = 0.52
+CAR_CABIN_WIDTH_FRACTION = 0.88
+CAR_CABIN_OFFSET_FRACTION = -0.06  # its centre behind the car's (of the length)
+CAR_WHEEL_RADIUS_M = 0.32
+BOX_TAPE_DOWN_FRACTION = 0.35  # packing tape runs over the edge, this far down the front and back
+
 
 def _photo(name: str) -> np.ndarray:
     return sample_photo(name)  # one of scikit-image's sample photographs, BGR
 
 
-def _car(length_px: int, width_px: int, rng: np.random.Generator) -> np.ndarray:
-    colour = [int(v) for v in rng.choice([(40, 40, 160), (170, 170, 175), (30, 30, 30), (150, 90, 30)])]
+def _car_colour(rng: np.random.Generator) -> list[int]:
+    return [int(v) for v in rng.choice(CAR_COLOURS_BGR)]
+
+
+def _car(length_px: int, width_px: int, colour) -> np.ndarray:
     img = np.full((length_px, width_px, 3), 90, np.uint8)
     cv2.rectangle(img, (2, 2), (width_px - 3, length_px - 3), colour, -1)
-    glass = (35, 30, 25)
+    glass = CAR_GLASS_BGR
     cv2.rectangle(img, (int(0.12 * width_px), int(0.22 * length_px)), (int(0.88 * width_px), int(0.34 * length_px)), glass, -1)
     cv2.rectangle(img, (int(0.14 * width_px), int(0.70 * length_px)), (int(0.86 * width_px), int(0.78 * length_px)), glass, -1)
     return img
 
 
-def _box(side_px: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
-    img = np.zeros((side_px[0], side_px[1], 3), np.float32)
+def _cardboard(shape_px: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    img = np.zeros((shape_px[0], shape_px[1], 3), np.float32)
     img[:] = (70, 130, 175)  # cardboard (BGR)
     img += rng.normal(0, 6, img.shape)
+    return img
+
+
+def _box(side_px: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    img = _cardboard(side_px, rng)
     w = max(side_px[1] // 8, 2)
     c = side_px[1] // 2
     img[:, c - w // 2:c + w // 2] = (150, 170, 180)  # packing tape
@@ -182,14 +208,175 @@ def _box(side_px: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
 
 
 def obstacle_texture(o: SimObstacle, rng: np.random.Generator) -> np.ndarray:
-    """The obstacle's look from above; rows run along its heading (row 0 at the front)."""
+    """The obstacle's footprint seen from above, as it was drawn flat on the ground; rows run
+    along its heading (row 0 at the front)."""
     length, width = o.size
     lp, wp = max(int(length * TEXTURE_PX_PER_M), 8), max(int(width * TEXTURE_PX_PER_M), 8)
     if o.kind == "person":
         return cv2.resize(_photo(o.photo), (wp, lp), interpolation=cv2.INTER_AREA)
     if o.kind == "car":
-        return _car(lp, wp, rng)
+        return _car(lp, wp, _car_colour(rng))
     return _box((lp, wp), rng)
+
+
+@dataclass(frozen=True)
+class Block:
+    """One upright prism of an obstacle, in the obstacle's frame (along its heading, across to its
+    right, up). Faces (each seen from outside: row 0 at the top, column 0 at the viewer's left):
+    top (row 0 at the front, column 0 at the left, as obstacle_texture), front (facing along the
+    heading), back, left, right. A block with no height has a top only (a picture on the ground)."""
+
+    along_m: float  # centre, from the obstacle's centre
+    across_m: float
+    length_m: float
+    width_m: float
+    bottom_m: float  # above the ground
+    top_m: float
+    faces: dict
+
+
+def _px(m: float) -> int:
+    return max(int(round(m * TEXTURE_PX_PER_M)), 4)
+
+
+def _u8(img) -> np.ndarray:
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _person_blocks(o: SimObstacle, rng: np.random.Generator) -> list[Block]:
+    if o.posture == "flat":
+        length, width = o.size
+        return [Block(0.0, 0.0, length, width, 0.0, 0.0, {"top": obstacle_texture(o, rng)})]
+    depth, across = PERSON_BODY_M
+    height = o.height
+    photo = _photo(o.photo)
+    a, b = PERSON_PHOTO_COLUMNS.get(o.photo, (0.0, 1.0))
+    person = photo[:, int(a * photo.shape[1]):int(b * photo.shape[1])]
+    torso_rows = _px(PERSON_TORSO_FRACTION * height)
+    legs_rows = max(_px(height) - torso_rows, 2)
+    # Trousers the colour of the photograph's bottom rows (the suit, the coat), two legs.
+    trousers = person[-person.shape[0] // 10:].reshape(-1, 3).mean(axis=0) * 0.8
+
+    def side(strip: np.ndarray, width_m: float) -> np.ndarray:
+        cols = _px(width_m)
+        upper = cv2.resize(strip, (cols, torso_rows), interpolation=cv2.INTER_AREA)
+        legs = np.empty((legs_rows, cols, 3), np.float32)
+        legs[:] = trousers
+        legs += rng.normal(0, 5, legs.shape)
+        c, gap = cols // 2, max(cols // 12, 1)
+        legs[:, c - gap:c + gap] *= 0.55  # between the legs
+        legs[-max(legs_rows // 20, 1):] = 25  # shoes
+        return np.vstack([upper, _u8(legs)])
+
+    front = side(person, across)
+    if o.posture == "lying":
+        # Seen from above, the front of the person (head at the front); the rest plain clothing.
+        thick = LYING_PERSON_THICKNESS_M
+
+        def plain(w_m, colour) -> np.ndarray:
+            img = np.empty((_px(thick), _px(w_m), 3), np.float32)
+            img[:] = colour
+            img += rng.normal(0, 5, img.shape)
+            return _u8(img)
+
+        clothing = person[int(0.55 * person.shape[0]):int(0.8 * person.shape[0])].reshape(-1, 3).mean(axis=0)
+        faces = {"top": front, "front": plain(across, HAIR_BGR), "back": plain(across, (25, 25, 25)),
+                 "left": plain(height, clothing * 0.8), "right": plain(height, clothing * 0.8)}
+        return [Block(0.0, 0.0, height, across, 0.0, thick, faces)]
+    centre = person[:, int(0.4 * person.shape[1]):int(0.6 * person.shape[1])]
+    profile = side(centre, depth)
+    # From above: shoulders the colour of the clothing, and the head.
+    rows, cols = _px(depth), _px(across)
+    torso = person[int(0.55 * person.shape[0]):int(0.8 * person.shape[0])]
+    top = np.empty((rows, cols, 3), np.float32)
+    top[:] = torso.reshape(-1, 3).mean(axis=0)
+    top += rng.normal(0, 8, top.shape)
+    top = _u8(top)
+    head = (int(PERSON_HEAD_M[1] * TEXTURE_PX_PER_M / 2), int(PERSON_HEAD_M[0] * TEXTURE_PX_PER_M / 2))
+    cv2.ellipse(top, (cols // 2, rows // 2), head, 0, 0, 360, HAIR_BGR, -1, cv2.LINE_AA)
+    faces = {"top": top, "front": front, "back": _u8(front[:, ::-1] * 0.85), "left": profile, "right": profile[:, ::-1].copy()}
+    return [Block(0.0, 0.0, depth, across, 0.0, height, faces)]
+
+
+def _car_blocks(o: SimObstacle, rng: np.random.Generator) -> list[Block]:
+    length, width = o.size
+    height = o.height
+    colour = _car_colour(rng)
+    paint = np.array(colour, np.float32)
+    body_h = CAR_BODY_HEIGHT_FRACTION * height
+    cab_l, cab_w = CAR_CABIN_LENGTH_FRACTION * length, CAR_CABIN_WIDTH_FRACTION * width
+
+    def panel(w_m, h_m, base) -> np.ndarray:
+        img = np.empty((_px(h_m), _px(w_m), 3), np.float32)
+        img[:] = base
+        img += rng.normal(0, 3, img.shape)
+        return img
+
+    # Body sides: paint, a door line, a dark sill, two wheels.
+    side = panel(length, body_h, paint)
+    rows, cols = side.shape[:2]
+    k = TEXTURE_PX_PER_M
+    cv2.line(side, (cols // 2, int(0.1 * rows)), (cols // 2, int(0.8 * rows)), (paint * 0.6).tolist(), 1)
+    side[int(0.85 * rows):] *= 0.5
+    for x in (-0.32, 0.32):
+        centre = (int(cols / 2 + x * length * k), rows - 1 - int(0.6 * CAR_WHEEL_RADIUS_M * k))
+        cv2.circle(side, centre, int(CAR_WHEEL_RADIUS_M * k), (20, 20, 20), -1, cv2.LINE_AA)
+        cv2.circle(side, centre, int(0.45 * CAR_WHEEL_RADIUS_M * k), (120, 120, 125), -1, cv2.LINE_AA)
+    # Front: grille and headlights; back: tail lights.
+    front = panel(width, body_h, paint)
+    rows, cols = front.shape[:2]
+    cv2.rectangle(front, (int(0.3 * cols), int(0.35 * rows)), (int(0.7 * cols), int(0.6 * rows)), (25, 25, 25), -1)
+    back = panel(width, body_h, paint)
+    for x in (0.08, 0.74):
+        cv2.rectangle(front, (int(x * cols), int(0.2 * rows)), (int((x + 0.18) * cols), int(0.38 * rows)), (215, 230, 235), -1)
+        cv2.rectangle(back, (int(x * cols), int(0.2 * rows)), (int((x + 0.18) * cols), int(0.38 * rows)), (30, 30, 170), -1)
+    body = Block(0.0, 0.0, length, width, 0.0, body_h,
+                 {"top": _car(_px(length), _px(width), colour), "front": _u8(front), "back": _u8(back),
+                  "left": _u8(side), "right": _u8(side[:, ::-1])})
+    # Cabin: glass all round between pillars of paint, a roof.
+    cab_h = height - body_h
+
+    def glass(w_m, pillars) -> np.ndarray:
+        img = panel(w_m, cab_h, np.array(CAR_GLASS_BGR, np.float32))
+        rows, cols = img.shape[:2]
+        img[:max(rows // 8, 1)] = paint  # the roof's edge
+        for x in pillars:
+            c, half = int(x * (cols - 1)), max(cols // 30, 2)
+            img[:, max(c - half, 0):c + half + 1] = paint
+        return _u8(img)
+
+    roof = panel(cab_w, cab_l, paint * 0.92)  # rows along the heading
+    cabin = Block(CAR_CABIN_OFFSET_FRACTION * length, 0.0, cab_l, cab_w, body_h, height,
+                  {"top": _u8(roof), "front": glass(cab_w, (0.0, 1.0)), "back": glass(cab_w, (0.0, 1.0)),
+                   "left": glass(cab_l, (0.0, 0.5, 1.0)), "right": glass(cab_l, (0.0, 0.5, 1.0))})
+    return [body, cabin]
+
+
+def _box_blocks(o: SimObstacle, rng: np.random.Generator) -> list[Block]:
+    length, width = o.size
+    height = o.height
+    top = _box((_px(length), _px(width)), rng)
+    tape_w = max(top.shape[1] // 8, 2)
+
+    def side(w_m, taped: bool) -> np.ndarray:
+        img = _cardboard((_px(height), _px(w_m)), rng)
+        if taped:  # the tape over the top runs down the front and the back
+            c = img.shape[1] // 2
+            img[:int(BOX_TAPE_DOWN_FRACTION * img.shape[0]), c - tape_w // 2:c + tape_w // 2] = (150, 170, 180)
+        return _u8(img)
+
+    faces = {"top": top, "front": side(width, True), "back": side(width, True), "left": side(length, False),
+             "right": side(length, False)}
+    return [Block(0.0, 0.0, length, width, 0.0, height, faces)]
+
+
+def obstacle_blocks(o: SimObstacle, rng: np.random.Generator) -> list[Block]:
+    """The obstacle as upright textured prisms, drawn in this order (lower ones first)."""
+    if o.kind == "person":
+        return _person_blocks(o, rng)
+    if o.kind == "car":
+        return _car_blocks(o, rng)
+    return _box_blocks(o, rng)
 
 
 # ----------------------------------------------------------------------------- detector

@@ -29,6 +29,7 @@ from .scenario import SCENARIO_DIR, Scenario
 # from any model), a short hold timeout so that the stay-on-the-pad runs end, and an approach
 # at the start height (no climb to 20 m first).
 STUDY_OVERRIDES = ("safety.obstacles.source=ground_truth", "safety.hold_timeout_s=12")
+STUDY_GROUNDS = ("grass", "gravel", "brick", "asphalt")
 CASES = ("clear", "clear", "walk_across", "stays", "beside", "box_dropped", "clear", "walk_across", "beside", "clear")
 
 
@@ -100,6 +101,7 @@ def random_scenario(index: int, seed: int, pad_heading_deg: float = 30.0) -> tup
         "detector": {"miss_probability": float(rng.uniform(0.0, 0.3)),
                      "false_alarms_per_frame": float(rng.uniform(0.0, 0.1))},
     }
+    sc.update(random_world(index, seed))
     side = rng.choice([-1.0, 1.0])
     angle = float(rng.uniform(0, 2 * math.pi))
     u = np.array([math.cos(angle), math.sin(angle)])
@@ -132,6 +134,23 @@ def random_scenario(index: int, seed: int, pad_heading_deg: float = 30.0) -> tup
         sc["obstacles"] = [{"kind": "box", "appears_below_height_m": float(rng.uniform(3.0, 6.0)), "leaves": True,
                             "path": [dict(_wp(rng.uniform(-0.3, 0.3, 2)), wait_s=float(rng.uniform(5, 9)))]}]
     return case, sc
+
+
+def random_world(index: int, seed: int) -> dict:
+    """The run's ground, sun and clouds, from a generator of their own (the other draws of a run
+    stay what they were before the world was drawn)."""
+    rng = np.random.default_rng([seed, index, 1])
+    ground = str(rng.choice(STUDY_GROUNDS))
+    world: dict = {
+        "ground": {"texture": ground, "wind_sway_px": float(rng.uniform(0.0, 2.0)) if ground == "grass" else 0.0},
+        "sun": {"azimuth_deg": float(rng.uniform(0, 360)), "elevation_deg": float(rng.uniform(30, 70)),
+                "azimuth_rate_deg_s": float(rng.uniform(0, 2)), "shadow_darkness": float(rng.uniform(0.45, 0.7))},
+    }
+    clouds = int(rng.integers(0, 3))
+    if clouds:
+        world["clouds"] = {"count": clouds, "size_m": float(rng.uniform(10, 30)), "speed_m_s": float(rng.uniform(1, 6)),
+                           "direction_deg": float(rng.uniform(0, 360)), "darkness": float(rng.uniform(0.55, 0.85))}
+    return world
 
 
 def _wp(ne) -> dict:

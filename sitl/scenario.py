@@ -105,6 +105,37 @@ class SimCamera(Strict):
     blackouts: tuple[CameraBlackout, ...] = ()
 
 
+class Sun(Strict):
+    # Where the sun is (azimuth clockwise from north, elevation above the horizon) and how fast
+    # its azimuth turns (a real sun: 0.004 deg/s; a study can make the shadows move fast).
+    azimuth_deg: float = 135.0
+    elevation_deg: Annotated[float, Field(ge=5, le=90)] = 55.0
+    azimuth_rate_deg_s: float = 0.0
+    shadows: bool = True  # obstacles and the vehicle cast shadows on the ground and the pad
+    vehicle_shadow: bool = True  # the vehicle's own (with shadows)
+    # Light kept in a shadow (the sky's light): also what a face turned away from the sun keeps.
+    shadow_darkness: Annotated[float, Field(gt=0, le=1)] = 0.55
+
+
+class Ground(Strict):
+    # procedural: the simulator's generated grass-like texture (the default; frames as before);
+    # grass, gravel: scikit-image's photographs at their real scale; brick: a running bond of
+    # 0.2 x 0.1 m bricks; asphalt: generated, with grain, cracks and stains. These have finer
+    # layers near the pad (100 px/m over 8 m, 400 px/m over 2 m) for the last metres.
+    texture: Literal["grass", "gravel", "brick", "asphalt", "procedural"] = "procedural"
+    # Grass moving in the wind (grass only): it sways by up to this many 1 cm texels, in waves.
+    wind_sway_px: Annotated[float, Field(ge=0, le=4)] = 0.0
+
+
+class Clouds(Strict):
+    # Shadows of clouds drifting over the ground (soft-edged, irregular), toward direction_deg.
+    count: Annotated[int, Field(ge=0, le=8)] = 0
+    size_m: PositiveFloat = 15.0
+    speed_m_s: NonNegFloat = 3.0
+    direction_deg: float = 60.0
+    darkness: Annotated[float, Field(gt=0, le=1)] = 0.7  # light kept under a cloud
+
+
 class Rangefinder(Strict):
     enabled: bool = True
     max_distance_m: PositiveFloat = 30.0
@@ -135,16 +166,29 @@ class ObstacleWaypoint(Strict):
 
 
 OBSTACLE_DEFAULT_SIZE_M = {"person": (1.2, 1.2), "car": (4.4, 1.8), "box": (0.45, 0.45)}
+OBSTACLE_DEFAULT_HEIGHT_M = {"person": 1.75, "car": 1.5, "box": 0.4}
+LYING_PERSON_SIZE_M = (2.0, 0.9)  # the footprint of a person lying down, by default
 OBSTACLE_DEFAULT_LABEL = {"person": "person", "car": "car", "box": None}
 
 
 class SimObstacle(Strict):
-    # person: rendered from a real photograph (scikit-image's sample images), so that the real
-    # detector can be exercised; car and box: drawn. Seen from above, flat on the ground.
+    # Drawn as solids standing on the ground, in perspective, with shadows (see `sun`).
+    # person: an upright body (0.5 m across, 0.3 m along, height_m tall) in the middle of its
+    # footprint, its sides a real photograph (scikit-image's sample images), so that the real
+    # detector can be exercised; car: a body and a cabin; box: a cardboard box.
     kind: Literal["person", "car", "box"]
     # What the simulator's ground-truth detector reports it as; "none": no class covers it.
     label: str | None = None
-    size_m: tuple[PositiveFloat, PositiveFloat] | None = None  # along its heading, across
+    # The footprint (along its heading, across): what the safety metrics and the ground-truth
+    # detector use; for a person it is the space taken around the body (arms, stride).
+    size_m: tuple[PositiveFloat, PositiveFloat] | None = None
+    height_m: PositiveFloat | None = None  # person 1.75, car 1.5, box 0.4
+    # A person lying on the ground (resting, fallen): height_m long along the heading, head at
+    # the front, 0.25 m thick, the photograph on top; footprint 2.0 x 0.9 m unless size_m says.
+    # flat: the photograph itself lying on the ground over the footprint (no height, no shadow),
+    # as the simulator drew people before they were solid: what a detector trained on photographs
+    # of people sees from above.
+    posture: Literal["standing", "lying", "flat"] = "standing"
     heading_deg: float = 0.0
     photo: Literal["astronaut", "camera"] = "camera"
     path: tuple[ObstacleWaypoint, ...] = Field(min_length=1)
@@ -158,7 +202,13 @@ class SimObstacle(Strict):
 
     @property
     def size(self) -> tuple[float, float]:
+        if self.size_m is None and self.kind == "person" and self.posture == "lying":
+            return LYING_PERSON_SIZE_M
         return self.size_m or OBSTACLE_DEFAULT_SIZE_M[self.kind]
+
+    @property
+    def height(self) -> float:
+        return self.height_m or OBSTACLE_DEFAULT_HEIGHT_M[self.kind]
 
     @property
     def detector_label(self) -> str | None:
@@ -281,6 +331,9 @@ class Scenario(Strict):
     wind: Wind = Wind()
     gps: Gps = Gps()
     camera: SimCamera = SimCamera()
+    sun: Sun = Sun()
+    ground: Ground = Ground()
+    clouds: Clouds = Clouds()
     rangefinder: Rangefinder = Rangefinder()
     pilot: tuple[PilotAction, ...] = ()
     link_drops: tuple[LinkDrop, ...] = ()

@@ -61,7 +61,9 @@ def test_replay_runs_the_shipped_model_and_alerts_on_a_person_over_the_pad(tmp_p
 
     cam = CameraModel.from_config(demo_mission.camera)
     pad = ArucoPadGeometry.from_config(demo_mission.mission.pad.aruco)
-    person = SimObstacle(kind="person", size_m=(1.5, 1.5), path=(ObstacleWaypoint(north_m=0.5, east_m=0.9),))
+    # The photograph lying flat on the ground (the simulator's look before its people stood up): a
+    # COCO model sees people from the side, not a standing person's head and shoulders from 4 m up.
+    person = SimObstacle(kind="person", posture="flat", size_m=(1.5, 1.5), path=(ObstacleWaypoint(north_m=0.5, east_m=0.9),))
     renderer = SceneRenderer(cam, pad, (0.0, 0.0), math.radians(30), seed=5, obstacles=(person,))
     frames = tmp_path / "frames"
     frames.mkdir()
