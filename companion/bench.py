@@ -114,6 +114,7 @@ def run_bench(loaded: LoadedMission, frames: int = 40, repeats: int = 3, threads
         results.extend(_safety_stages(loaded, obstacle, max(8, frames // 2), repeats))
     except Exception as exc:  # the model is optional for the landing itself
         results.append(StageTiming(f"obstacle detector: unavailable ({exc})", math.nan, math.nan, math.nan, math.nan))
+    results.append(_zone_stage(loaded, cam, pad, repeats))
     observations = [(detector.detect(v[0], 0.0, gravity(v)), v[1]) for v in views]
     observations = [(o, p) for o, p in observations if o is not None]
     est = TargetEstimator()
@@ -204,6 +205,50 @@ def _safety_stages(loaded: LoadedMission, obstacle, frames: int, repeats: int) -
         t.stage = name
         out.append(t)
     return out
+
+
+def render_zone_views(loaded: LoadedMission, cam: CameraModel, pad, seconds: float = 8.0, rate_hz: float = 10.0):
+    """The landing-zone check's input: a sequence at its rate, flying in over the pad at 10 m and
+    descending, with a person walking in and a box beside the pad (solid, with their heights)."""
+    from sitl.render import SceneRenderer, camera_pose
+    from sitl.scenario import ObstacleWaypoint, SimObstacle
+
+    mount = loaded.vehicle.camera_mount
+    things = (SimObstacle(kind="person", path=(ObstacleWaypoint(north_m=0.3, east_m=3.5),)),
+              SimObstacle(kind="box", path=(ObstacleWaypoint(north_m=-1.4, east_m=0.5),)))
+    renderer = SceneRenderer(cam, pad, (0.0, 0.0), math.radians(loaded.mission.pad.heading_deg), seed=3, obstacles=things)
+    rng = np.random.default_rng(2)
+    views = []
+    for k in range(int(seconds * rate_hz)):
+        t = k / rate_hz
+        f = min(t / 2.0, 1.0)
+        pos = np.array([-2.0 * (1 - f), 1.5 * (1 - f), -(10.0 - max(0.0, t - 2.0) * 1.2)])
+        roll, pitch = 0.02 * math.sin(1.3 * t), 0.02 * math.sin(0.9 * t + 1)
+        state = np.array([[1.0, 0.3, 3.5 - 1.2 * t, 0.0], [1.0, -1.4, 0.5, 0.0]])
+        img = renderer.render(camera_pose(pos, roll, pitch, 0.0, mount.offset_frd_m, mount.yaw_deg), None, state)
+        views.append((np.clip(img + rng.normal(0, 2, img.shape), 0, 255).astype(np.uint8), Pose(t, pos, roll, pitch, 0.0)))
+    return views
+
+
+def _zone_stage(loaded: LoadedMission, cam: CameraModel, pad, repeats: int) -> StageTiming:
+    """The class-agnostic landing-zone check, per frame it judges (two frame pairs tracked), on a
+    rendered approach and descent."""
+    from .safety.landing_zone import LandingZoneCheck, zone_polygon
+
+    cfg = loaded.mission.safety
+    views = render_zone_views(loaded, cam, pad, rate_hz=cfg.zone.rate_hz)
+    zone = zone_polygon(np.zeros(2), math.radians(loaded.mission.pad.heading_deg), pad.size_m, cfg.margin_m + cfg.zone.watch_m)
+    checks = []
+
+    def look(i):
+        if i == 0:
+            checks.append(LandingZoneCheck(cam, loaded.vehicle.camera_mount, cfg.zone))
+        img, pose = views[i]
+        checks[-1].look(img, pose.t, pose, 0.0, zone)
+
+    t = _time(look, list(range(len(views))), repeats)
+    t.stage = f"safety: landing-zone check ({cfg.zone.working_width_px} px, {cfg.zone.max_features} corners)"
+    return t
 
 
 def format_bench(results: list[StageTiming]) -> str:

@@ -415,6 +415,35 @@ class TrafficConfig(Strict):
     """Our own ICAO address, where the vehicle carries a transponder."""
 
 
+class LandingZoneConfig(Strict):
+    """The class-agnostic landing-zone check: what stands above the ground or moves on it near the pad,
+    from the parallax and motion of tracked corners between frames (no model, no classes)."""
+
+    enabled: bool = True
+    """Run the check (it does not depend on the obstacle detector, and holds the descent on its own)."""
+    rate_hz: Annotated[float, Field(gt=0, le=30)] = 10.0
+    """Frames per second it judges (on the newest frame)."""
+    watch_m: NonNegFloat = 2.5
+    """How far beyond the margin it looks, so that something heading for the pad is tracked before
+    it arrives."""
+    min_height_m: PositiveFloat = 0.3
+    """A static point at least this high above the ground (and several sigma of the tracking noise)
+    counts as standing structure."""
+    min_corners: Annotated[int, Field(ge=2)] = 4
+    """Tracked corners that make one finding (fewer are noise)."""
+    max_features: Annotated[int, Field(ge=50, le=2000)] = 250
+    """Corners tracked per frame, over the whole view (the ground fit needs the ground around the zone too)."""
+    working_width_px: Annotated[int, Field(ge=160, le=4096)] = 640
+    """The frame is scaled down to this width for tracking."""
+    min_pair_age_s: PositiveFloat = 0.05
+    """Motion is judged against the newest frame at least this old ..."""
+    max_pair_age_s: PositiveFloat = 1.0
+    """... and heights against the frame with the most camera travel up to this old (less travel
+    than keeps a tall thing's parallax trackable)."""
+    min_baseline_m: PositiveFloat = 0.05
+    """Camera travel between the two frames below which a pair is not judged."""
+
+
 class SafetyConfig(Strict):
     enabled: bool = True
     """Check the pad for obstacles and occlusion at all (off: the pad is assumed clear)."""
@@ -426,6 +455,11 @@ class SafetyConfig(Strict):
     """The pad must have been clear this long before a hold resumes the descent."""
     hold_timeout_s: PositiveFloat = 60.0
     """A hold lasting this long aborts the landing (to abort_to)."""
+    hold_sway_m: NonNegFloat = 0.3
+    """While holding, the vehicle sways this far either side of the pad (across its heading), so that
+    the landing-zone check keeps measuring heights by parallax (0: hover still)."""
+    hold_sway_period_s: PositiveFloat = 4.0
+    """One sway, there and back."""
     prediction_horizon_s: NonNegFloat = 2.0
     """A tracked obstacle whose predicted path enters the margin within this horizon holds the descent
     before it arrives."""
@@ -457,6 +491,8 @@ class SafetyConfig(Strict):
     """The obstacle detector."""
     traffic: TrafficConfig = TrafficConfig()
     """Aircraft near the pad (ADSB_VEHICLE reports), from a ground observer node or a transponder receiver."""
+    zone: LandingZoneConfig = LandingZoneConfig()
+    """The class-agnostic landing-zone check."""
 
     @model_validator(mode="after")
     def _check_heights(self):

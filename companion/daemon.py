@@ -20,8 +20,9 @@ from .pads import pad_geometry_of
 from .perception.aruco_pad import ArucoPadDetector
 from .perception.onnx_models import DEFAULT_OBSTACLE_LABELS, DEFAULT_OBSTACLE_MODEL, OnnxDetector, load_labels
 from .perception.tiling import TiledDetector
-from .pipeline import ObstaclePerception, PerceptionPipeline
+from .pipeline import LandingZonePerception, ObstaclePerception, PerceptionPipeline
 from .safety.checker import AlwaysClear, SafetyChecker
+from .safety.landing_zone import LandingZoneCheck
 from .safety.monitor import PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
 from .safety.traffic import TrafficWatch
@@ -31,6 +32,9 @@ from .vehicle.landing_target import pymavlink_url, url_problem
 
 OBSTACLE_PHASES = {Phase.ALIGN_YAW, Phase.CENTER_DESCEND, Phase.SAFETY_HOLD, Phase.TOUCHDOWN, Phase.LINK_LOST}
 OBSTACLE_PHASE_NAMES = {p.value for p in OBSTACLE_PHASES}
+# The landing-zone check is cheap: it looks from the approach on (flying sideways to the pad gives the
+# most parallax of the landing), for the first evidence high up.
+ZONE_PHASE_NAMES = OBSTACLE_PHASE_NAMES | {Phase.GPS_RETURN.value, Phase.ACQUIRE.value}
 
 
 def pad_geometry(loaded: LoadedMission):
@@ -170,6 +174,16 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
         watchers.append(ObstaclePerception(frames, detector, link.history, GroundProjector(camera, loaded.vehicle.camera_mount),
                                            monitor, pipeline, lambda: ground_down(pipeline), m.safety.margin_m,
                                            m.safety.obstacles.rate_hz, recorder, active, m.safety.obstacles.print_lookalikes))
+    if monitor is not None and m.safety.zone.enabled:
+        def zone_active():
+            return board.latest.phase in ZONE_PHASE_NAMES
+
+        zone = m.safety.zone
+        watchers.append(LandingZonePerception(
+            frames, LandingZoneCheck(camera, loaded.vehicle.camera_mount, zone), link.history, monitor,
+            lambda: pad_pose(pipeline, math.radians(m.pad.heading_deg)), lambda: ground_down(pipeline),
+            pad_geometry(loaded).size_m, m.safety.margin_m + zone.watch_m, zone.rate_hz, recorder, zone_active,
+            pad_moves=m.estimation.pad_motion == "moving", expected_pad=lambda: expected_pad(board, m)))
     pipeline.start()
     for w in watchers:
         w.start()
@@ -213,6 +227,12 @@ def pad_pose(pipeline: PerceptionPipeline, configured_heading_rad: float = 0.0):
     if est is None:
         return None
     return est.position_ned[:2], est.heading if est.heading_known else configured_heading_rad
+
+
+def expected_pad(board: ContextBoard, mission):
+    """((north, east, down), heading rad) where the mission says the pad is, or None."""
+    ned = board.latest.pad_expected_ned
+    return None if ned is None else (np.asarray(ned, float), math.radians(mission.pad.heading_deg))
 
 
 def ground_down(pipeline: PerceptionPipeline):

@@ -32,6 +32,7 @@ from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, 
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
 from .perception.pad import PadDetector, PadObservation
+from .safety.landing_zone import LandingZoneCheck, ZoneLook, zone_polygon
 from .safety.monitor import PadLook, PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
 from .safety.overlap import boxes_overlap, footprint_on_ground, is_printed_feature
@@ -54,6 +55,8 @@ RANGEFINDER_SIGMA_M = 0.03
 PRINT_MATCH_IOU = 0.5
 # ...in a pad frame captured at most this far apart (the vehicle barely moves meanwhile).
 PRINT_MATCH_MAX_DT_S = 0.3
+# A landing-zone track this close to the zone's edge may have left it: its absence there is no proof.
+ZONE_EDGE_M = 0.5
 
 
 def _tilt(r_nb: np.ndarray) -> float:
@@ -253,33 +256,17 @@ class PerceptionPipeline:
         return time.monotonic() - self.last_frame_t
 
 
-class ObstaclePerception:
-    """Frame -> obstacle detector -> footprints on the ground -> the safety monitor, at its own
-    rate on the newest frame. Where a detection cannot be put on the ground (no pad estimate
-    yet, a ray above the horizon), it is judged in the image against the pad's box."""
+class NewestFrameWatcher:
+    """A perception task that judges the newest frame at its own rate, in a worker thread, while
+    active() says it matters; subclasses give process(image, stamp). Its failure (.error) is an
+    internal failure of the landing."""
 
-    def __init__(self, frames: FrameSource, detector, history: StateHistory, projector: GroundProjector,
-                 monitor: PadSafetyMonitor, pad: PerceptionPipeline, ground_down_m, margin_m: float,
-                 rate_hz: float, recorder=None, active=None, print_lookalikes=()):
-        """ground_down_m(): the local down coordinate of the ground at the pad, or None.
-        active(): whether obstacles matter now (not while flying to the pad): the detector
-        idles otherwise, leaving the core to the control loop. print_lookalikes: the classes
-        that a detection of the pad's own print may come as (safety.obstacles.print_lookalikes)."""
+    def __init__(self, frames: FrameSource, rate_hz: float, active=None):
         self.frames = frames
-        self.detector = detector
-        self.history = history
-        self.projector = projector
-        self.monitor = monitor
-        self.pad = pad
-        self.ground_down_m = ground_down_m
-        self.margin_m = margin_m
         self.period = 1.0 / rate_hz
-        self.recorder = recorder
         self.active = active or (lambda: True)
         self.error: BaseException | None = None
         self.frames_processed = 0
-        self.print_lookalikes = frozenset(print_lookalikes)
-        self.print_detections = 0  # detections set aside as the pad's own print
         self._task: asyncio.Task | None = None
 
     def start(self) -> None:
@@ -292,6 +279,52 @@ class ObstaclePerception:
                 await self._task
             except BaseException:
                 pass
+
+    def process(self, image: np.ndarray, stamp: float) -> None:
+        raise NotImplementedError
+
+    async def _run(self) -> None:
+        seq = 0
+        try:
+            while True:
+                frame = await self.frames.next_frame(seq, FRAME_WAIT_S)
+                if frame is None:
+                    continue
+                seq = frame.seq
+                started = time.monotonic()
+                if self.active():
+                    await asyncio.to_thread(self.process, frame.image, frame.timestamp)
+                await asyncio.sleep(max(0.0, started + self.period - time.monotonic()))
+        except asyncio.CancelledError:
+            raise
+        except BaseException as exc:
+            log.exception("%s failed", type(self).__name__)
+            self.error = exc
+
+
+class ObstaclePerception(NewestFrameWatcher):
+    """Frame -> obstacle detector -> footprints on the ground -> the safety monitor, at its own
+    rate on the newest frame. Where a detection cannot be put on the ground (no pad estimate
+    yet, a ray above the horizon), it is judged in the image against the pad's box."""
+
+    def __init__(self, frames: FrameSource, detector, history: StateHistory, projector: GroundProjector,
+                 monitor: PadSafetyMonitor, pad: PerceptionPipeline, ground_down_m, margin_m: float,
+                 rate_hz: float, recorder=None, active=None, print_lookalikes=()):
+        """ground_down_m(): the local down coordinate of the ground at the pad, or None.
+        active(): whether obstacles matter now (not while flying to the pad): the detector
+        idles otherwise, leaving the core to the control loop. print_lookalikes: the classes
+        that a detection of the pad's own print may come as (safety.obstacles.print_lookalikes)."""
+        super().__init__(frames, rate_hz, active)
+        self.detector = detector
+        self.history = history
+        self.projector = projector
+        self.monitor = monitor
+        self.pad = pad
+        self.ground_down_m = ground_down_m
+        self.margin_m = margin_m
+        self.recorder = recorder
+        self.print_lookalikes = frozenset(print_lookalikes)
+        self.print_detections = 0  # detections set aside as the pad's own print
 
     def process(self, image: np.ndarray, stamp: float) -> None:
         detections, printed = self._without_the_print(self.detector.detect(image, stamp), stamp)
@@ -352,20 +385,55 @@ class ObstaclePerception:
         margin_px = self.margin_m * self.projector.camera.fx / max(obs.range_m, 0.1)
         return boxes_overlap(obs.box_px, box, margin_px)
 
-    async def _run(self) -> None:
-        seq = 0
-        try:
-            while True:
-                frame = await self.frames.next_frame(seq, FRAME_WAIT_S)
-                if frame is None:
-                    continue
-                seq = frame.seq
-                started = time.monotonic()
-                if self.active():
-                    await asyncio.to_thread(self.process, frame.image, frame.timestamp)
-                await asyncio.sleep(max(0.0, started + self.period - time.monotonic()))
-        except asyncio.CancelledError:
-            raise
-        except BaseException as exc:
-            log.exception("obstacle perception failed")
-            self.error = exc
+
+class LandingZonePerception(NewestFrameWatcher):
+    """Frame -> the class-agnostic landing-zone check (parallax and motion against the ground) ->
+    footprints of what stands or moves near the pad -> the safety monitor."""
+
+    def __init__(self, frames: FrameSource, check: LandingZoneCheck, history: StateHistory, monitor: PadSafetyMonitor,
+                 pad_pose, ground_down_m, pad_size_m: float, reach_m: float, rate_hz: float, recorder=None, active=None,
+                 pad_moves: bool = False, expected_pad=None):
+        """pad_pose(): ((north, east), heading rad) of the pad estimate, or None; ground_down_m(): the
+        ground's local down coordinate, or None; expected_pad(): ((north, east, down), heading rad)
+        where the mission says the pad is, or None, used until the camera has found it (the approach
+        flies sideways: the most parallax of the whole landing); reach_m: how far beyond the pad's
+        edge to judge (the margin and the ring watched around it); pad_moves: the pad's print moves
+        (a moving pad), so it is not ground."""
+        super().__init__(frames, rate_hz, active)
+        self.check = check
+        self.history = history
+        self.monitor = monitor
+        self.pad_pose = pad_pose
+        self.ground_down_m = ground_down_m
+        self.pad_size_m = pad_size_m
+        self.reach_m = reach_m
+        self.recorder = recorder
+        self.pad_moves = pad_moves
+        self.expected_pad = expected_pad or (lambda: None)
+        self.last_look: ZoneLook | None = None
+
+    def process(self, image: np.ndarray, stamp: float) -> None:
+        self.frames_processed += 1
+        pose, pad, ground = self.history.pose_at(stamp), self.pad_pose(), self.ground_down_m()
+        if pad is None or ground is None:
+            expected = self.expected_pad()
+            if expected is not None:
+                pad, ground = (np.asarray(expected[0][:2], float), expected[1]), float(expected[0][2])
+        if pose is None or pad is None or ground is None:
+            return
+        zone = zone_polygon(pad[0], pad[1], self.pad_size_m, self.reach_m)
+        own = zone_polygon(pad[0], pad[1], self.pad_size_m, 0.0) if self.pad_moves else None
+        look = self.check.look(image, stamp, pose, ground, zone, own)
+        self.last_look = look
+        inside = zone_polygon(pad[0], pad[1], self.pad_size_m, self.reach_m - ZONE_EDGE_M)
+
+        def in_view(ne):
+            return bool(LandingZoneCheck.inside(np.asarray(ne, float).reshape(1, 2), inside)[0])
+
+        tracks = self.monitor.add_zone(stamp, [f.footprint for f in look.findings], look.heights_judged, in_view)
+        if self.recorder is not None:
+            self.recorder.zone(stamp, look.why if not look.judged else ("heights" if look.heights_judged else "motion"),
+                               look.corners, round(look.baseline_m, 3), [(f.kind, None if f.height_m is None else round(f.height_m, 2), f.corners,
+                                        [round(float(v), 2) for v in f.footprint.centre_ne]) for f in look.findings],
+                               [(t.id, self.monitor.track_name(t), [round(float(v), 2) for v in t.position_ne],
+                                 [round(float(v), 2) for v in t.velocity_ne]) for t in tracks])

@@ -81,6 +81,13 @@ class FlightRecorder:
         self._write({"kind": "obstacles", "t": time.monotonic(), "capture_t": capture_t,
                      "detections": detections, "tracks": tracks, "printed": list(printed)})
 
+    def zone(self, capture_t: float, judged: str, corners: int, baseline_m: float, findings: list, tracks: list) -> None:
+        """One landing-zone check: what it could judge ("heights", "motion", or why nothing), the
+        corners tracked, the camera's travel between the frames, (kind, height m, corners,
+        north/east) findings and confirmed (id, name, north/east, velocity) tracks."""
+        self._write({"kind": "zone", "t": time.monotonic(), "capture_t": capture_t, "judged": judged, "corners": corners,
+                     "baseline_m": baseline_m, "findings": findings, "tracks": tracks})
+
     def event(self, kind: str, text: str, **extra) -> None:
         self._write({"kind": "event", "t": time.monotonic(), "event": kind, "text": text, **extra})
 

@@ -19,6 +19,7 @@ SIMULATOR_USERS = {
     "companion.cli.observer:ranging": "ranging against views rendered by the simulator",
     "companion.bench:render_descent": "the bench's input, rendered by the simulator's camera",
     "companion.bench:render_safety_views": "the safety stages' input, rendered with obstacles",
+    "companion.bench:render_zone_views": "the landing-zone check's input, a rendered approach with solid obstacles",
 }
 
 

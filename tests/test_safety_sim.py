@@ -14,8 +14,9 @@ from .conftest import fly, load_mission_for
 pytestmark = pytest.mark.sim  # safety scenarios flown in real time against the fake autopilot
 
 
-def outcome_and_metrics(name, *overrides):
-    loaded = load_mission_for(name, overrides)
+def outcome_and_metrics(name, *overrides, zone=False):
+    # The class detector's path on its own (test_landing_zone_sim.py flies the landing-zone check alone).
+    loaded = load_mission_for(name, [*overrides, *(() if zone else ("safety.zone.enabled=false",))])
     out = fly(name, mission=loaded)
     m = safety_metrics(out, loaded)
     r = out.result
@@ -79,9 +80,12 @@ def test_an_unclassified_box_dropped_on_the_pad_holds_by_occlusion():
     assert not m.touchdown_with_obstacle
 
 
-def test_the_shipped_model_in_the_loop_keeps_the_landing_safe():
-    # Seen from above as the solid figure it is, the person is rarely a COCO "person" (as on real
-    # aerial frames); the pad-surface check holds when they step onto the print.
-    out, m = outcome_and_metrics("person_walks_on", "safety.obstacles.source=model")
-    assert m.holds >= 1 and not m.touchdown_with_obstacle
+def test_the_shipped_model_and_the_landing_zone_check_in_the_loop_keep_the_landing_safe():
+    # The mission's defaults: the shipped COCO model beside the landing-zone check. Seen from above
+    # as the solid figure it is, the person is rarely a COCO "person" (as on real aerial frames);
+    # the landing-zone check sees it move in, and the model's cost is in the loop all the same.
+    out, m = outcome_and_metrics("person_walks_on", "safety.obstacles.source=model", zone=True)
+    assert m.holds >= 1 and m.first_hold_t < m.margin_entry_t and not m.touchdown_with_obstacle
     assert out.result.outcome is Phase.LANDED and m.landing_error_m <= 0.10
+    # Pad detector, COCO model and landing-zone check together keep the control loop's rate.
+    assert out.record.max_setpoint_gap_in_offboard(excuse_host_stalls=True) <= 0.1

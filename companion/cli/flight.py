@@ -234,8 +234,9 @@ def bench(mission_path, frames, repeats, threads, json_out):
 @click.option("--mission", "mission_path", default="missions/demo.yaml", show_default=True, type=click.Path(dir_okay=False))
 @click.option("--runs", default=50, show_default=True, type=click.IntRange(1, 100000), help="randomized scenarios to fly")
 @click.option("--seed", default=0, show_default=True, type=click.IntRange(0, 2**32 - 1), help="seed of the randomization")
-@click.option("--detector", type=click.Choice(["ground_truth", "model"]), default="ground_truth", show_default=True,
-              help="the simulator's ground-truth detector (the safety logic) or the shipped model")
+@click.option("--detector", type=click.Choice(["ground_truth", "model", "none"]), default="ground_truth", show_default=True,
+              help="the simulator's ground-truth detector (the safety logic), the shipped model, or no class detector "
+                   "(the landing-zone check and the occlusion check alone)")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, help="also write the rows as JSON")
 @click.pass_context
 def safety_study(ctx, mission_path, runs, seed, detector, json_out):

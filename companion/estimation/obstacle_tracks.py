@@ -38,6 +38,8 @@ CONFIRM_HIT_RATIO = 0.6  # and in at least this share of the detector's frames s
 MAX_SIZE_RATIO = 2.5
 TENTATIVE_TIMEOUT_S = 0.35
 MAX_OBSTACLE_SPEED_M_S = 4.0
+HEIGHT_MEMORY = 10  # measured heights a track keeps
+MEASURED_VELOCITY_SIGMA_M_S = 0.3  # a velocity measured between frames (the landing-zone check's)
 
 
 @dataclass(frozen=True)
@@ -49,6 +51,10 @@ class GroundFootprint:
     score: float
     # Cut by the image border: it is there, but its centre moves as more of it comes into view.
     truncated: bool = False
+    # Its height above the ground where measured (the landing-zone check's parallax), metres.
+    height_m: float | None = None
+    # Its velocity on the ground where measured (the landing-zone check's motion between frames), m/s.
+    velocity_ne: np.ndarray | None = None
 
     @property
     def centre_ne(self) -> np.ndarray:
@@ -72,6 +78,9 @@ class GroundTrack:
         sigma = self._noise(fp)
         kf.R = np.eye(2) * sigma**2
         kf.P = np.diag([sigma**2, sigma**2, 1.5**2, 1.5**2])
+        if fp.velocity_ne is not None:
+            kf.x[2:4, 0] = fp.velocity_ne
+            kf.P[2, 2] = kf.P[3, 3] = MEASURED_VELOCITY_SIGMA_M_S**2
         self.kf = kf
         self.outline = np.array(fp.polygon, float)  # the latest detection's outline on the ground
         self.outline_t = t
@@ -83,6 +92,7 @@ class GroundTrack:
         self.hit_times = [t]
         self.confirmed = False
         self.score = fp.score
+        self.heights: list[float] = [] if fp.height_m is None else [fp.height_m]
 
     @staticmethod
     def _noise(fp: GroundFootprint) -> float:
@@ -113,7 +123,13 @@ class GroundTrack:
 
     def update(self, fp: GroundFootprint, t: float) -> None:
         self.kf.R = np.eye(2) * self._noise(fp) ** 2
-        self.kf.update(np.asarray(fp.centre_ne, float).reshape(2, 1))
+        if fp.velocity_ne is None:
+            self.kf.update(np.asarray(fp.centre_ne, float).reshape(2, 1))
+        else:
+            sigma = self._noise(fp)
+            self.kf.update(np.array([*fp.centre_ne, *fp.velocity_ne], float).reshape(4, 1),
+                           R=np.diag([sigma**2, sigma**2, MEASURED_VELOCITY_SIGMA_M_S**2, MEASURED_VELOCITY_SIGMA_M_S**2]),
+                           H=np.eye(4))
         # The outline is what was seen, as it was seen (a box cut by the border is exactly the
         # part in view, which is the part nearer the pad); the filter smooths the motion.
         self.outline = np.array(fp.polygon, float)
@@ -123,6 +139,13 @@ class GroundTrack:
         self.hit_times = [h for h in self.hit_times if t - h <= CONFIRM_WINDOW_S] + [t]
         self.last_seen_t = t
         self.score = max(self.score, fp.score)
+        if fp.height_m is not None:
+            self.heights = (self.heights + [fp.height_m])[-HEIGHT_MEMORY:]
+
+    @property
+    def height_m(self) -> float | None:
+        """Its measured height (the median of the latest), or None where never measured."""
+        return float(np.median(self.heights)) if self.heights else None
 
     @property
     def position_ne(self) -> np.ndarray:

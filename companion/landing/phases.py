@@ -334,6 +334,10 @@ class LandingStateMachine:
     async def switch_to_center_descend(self, reason: str) -> bool:
         if self.fresh_estimate(self.m.descent.target_lost_timeout_s) is None:
             return False
+        if self.phase is Phase.SAFETY_HOLD:
+            # The hold flew its own setpoints: the PID's integral and the gust observer's model of
+            # the last command are from before it.
+            self.centering.reset()
         self._enter(Phase.CENTER_DESCEND, reason)
         return True
 
@@ -639,8 +643,26 @@ class LandingStateMachine:
         target = self.ctx.hold_position.copy()
         if est is not None and est.age(self.now()) < self.m.descent.target_lost_timeout_s:
             target[:2] = est.position_ned[:2]
-        vel = goto_velocity(pos, target, 1.0, self.vehicle.max_climb_speed_m_s)
+        sway, sway_velocity = self._hold_sway()
+        vel = goto_velocity(pos, target + sway, 1.0, self.vehicle.max_climb_speed_m_s) + sway_velocity
         await self.send(vel, self.pad_heading_deg())
+
+    def _hold_sway(self) -> tuple[np.ndarray, np.ndarray]:
+        """(offset, its velocity), NED: a slow sway across the pad while holding, so that the camera
+        keeps moving and the landing-zone check keeps measuring what stands there by its parallax
+        (a hovering camera sees no parallax: what stood there could not be told from what left)."""
+        s = self.m.safety
+        if not s.zone.enabled or s.hold_sway_m <= 0:
+            return np.zeros(3), np.zeros(3)
+        w = 2 * math.pi / s.hold_sway_period_s
+        phase = w * self.elapsed()
+        # Once the pad is clear the sway dies down, so that the descent resumes from still air.
+        amplitude = s.hold_sway_m
+        if self.ctx.clear_since is not None:
+            amplitude *= max(0.0, 1.0 - (self.now() - self.ctx.clear_since) / (0.5 * s.clear_for_s))
+        across = math.radians(self.pad_heading_deg() + 90.0)
+        axis = np.array([math.cos(across), math.sin(across), 0.0])
+        return axis * amplitude * math.sin(phase), axis * amplitude * w * math.cos(phase)
 
     async def run_state_retry_climb(self) -> None:
         r = self.m.retry

@@ -6,7 +6,9 @@ blocked (hold now), not clear (do not descend, without holding yet) or clear, wi
 in words short enough for a ground station's STATUSTEXT.
 
 Rules, in order:
-  1. a confirmed obstacle track whose footprint lies within the margin of the pad -> blocked;
+  1. a confirmed obstacle track (the class detector's, or the landing-zone check's: something
+     standing above the ground or moving on it) whose footprint lies within the margin of the pad
+     -> blocked;
   2. a moving track whose path over the prediction horizon enters the margin -> blocked;
   3. an image-plane hit (no ground projection possible) overlapping the pad's box -> blocked;
   4. the pad's surface differs from the printed pad (occlusion) -> blocked;
@@ -58,6 +60,11 @@ class PadSafetyMonitor:
         self.pad_pose = pad_pose
         self.detector_expected = detector_expected
         self.tracker = GroundTracker(cfg.confirm_detections, cfg.track_lost_after_s, cfg.track_memory_s)
+        # The landing-zone check's findings: tracks of their own (the class detector's silence about
+        # a thing without a class is not its absence), judged by the same rules.
+        self.zone_tracker = GroundTracker(cfg.confirm_detections, cfg.track_lost_after_s, cfg.track_memory_s)
+        self.last_zone_t = -math.inf
+        self.zone_looks = self.zone_judged = 0
         self._lock = threading.Lock()
         self.last_look: PadLook | None = None
         self.last_clear_look_t = -math.inf  # pad seen, frame usable
@@ -94,21 +101,45 @@ class PadSafetyMonitor:
                 self.image_hits.append((t, label))
             self.image_hits = [h for h in self.image_hits if t - h[0] < IMAGE_HIT_MEMORY_S]
             confirmed = self.tracker.step(t, footprints, in_view)
-            pad = self.pad_pose()
-            if pad is not None:
-                area = pad_polygon_ne(pad[0], pad[1], self.pad_size_m, 0.0)
-                for tr in confirmed:
-                    d = polygon_distance(tr.footprint(), area)
-                    seen = self.tracks_seen.setdefault(tr.id, {"label": tr.label, "closest_to_pad_m": d})
-                    seen["label"] = tr.label
-                    seen["closest_to_pad_m"] = round(min(seen["closest_to_pad_m"], d), 3)
-                    seen["last_to_pad_m"] = round(d, 3)
+            self._note_tracks(confirmed)
             return confirmed
+
+    def add_zone(self, t: float, footprints: list[GroundFootprint], judged: bool, in_view=None) -> list[GroundTrack]:
+        """One landing-zone check: footprints of what stands or moves in the zone. judged: the
+        check could tell standing structure from ground in this frame (enough camera travel);
+        where it could not, nothing it did not find counts as gone."""
+        with self._lock:
+            self.zone_looks += 1
+            self.zone_judged += int(judged)
+            self.last_zone_t = t
+            confirmed = self.zone_tracker.step(t, footprints, in_view if judged else (lambda ne: False))
+            self._note_tracks(confirmed, zone=True)
+            return confirmed
+
+    def _note_tracks(self, confirmed: list[GroundTrack], zone: bool = False) -> None:
+        pad = self.pad_pose()
+        if pad is None:
+            return
+        area = pad_polygon_ne(pad[0], pad[1], self.pad_size_m, 0.0)
+        for tr in confirmed:
+            d = polygon_distance(tr.footprint(), area)
+            key = f"zone-{tr.id}" if zone else tr.id
+            seen = self.tracks_seen.setdefault(key, {"label": tr.label, "closest_to_pad_m": d})
+            seen["label"] = self.track_name(tr)
+            seen["closest_to_pad_m"] = round(min(seen["closest_to_pad_m"], d), 3)
+            seen["last_to_pad_m"] = round(d, 3)
+
+    @staticmethod
+    def track_name(tr: GroundTrack) -> str:
+        """What a track is, in words: its class, or how tall the landing-zone check found it."""
+        h = tr.height_m
+        return f"object {h:.1f} m tall" if h is not None else tr.label
 
     def summary(self) -> dict:
         """What the monitor saw: confirmed tracks (label, closest and last distance to the pad's edge)."""
         with self._lock:
-            out = {"tracks": {str(k): dict(v) for k, v in self.tracks_seen.items()}, "frames": self.frames_seen}
+            out = {"tracks": {str(k): dict(v) for k, v in self.tracks_seen.items()}, "frames": self.frames_seen,
+                   "zone_looks": self.zone_looks, "zone_judged": self.zone_judged}
         if self.traffic is not None:
             out["traffic"] = {k: dict(v) for k, v in self.traffic.seen.items()}
         return out
@@ -128,13 +159,15 @@ class PadSafetyMonitor:
         with self._lock:
             area = self.pad_area()
             if area is not None:
-                for tr in self.tracker.confirmed():
+                tracks = self.tracker.confirmed() + self.zone_tracker.confirmed()
+                for tr in tracks:
                     if polygons_overlap(tr.footprint(), area):
-                        return SafetyVerdict(False, f"{tr.label} #{tr.id} on the pad", blocked=True, cause="obstacle")
-                for tr in self.tracker.confirmed():
+                        return SafetyVerdict(False, f"{self.track_name(tr)} #{tr.id} {self._where(tr)}", blocked=True,
+                                             cause="obstacle")
+                for tr in tracks:
                     eta = self._entry_time(tr, area)
                     if eta is not None:
-                        return SafetyVerdict(False, f"{tr.label} #{tr.id} heading for the pad, in {eta:.1f} s",
+                        return SafetyVerdict(False, f"{self.track_name(tr)} #{tr.id} heading for the pad, in {eta:.1f} s",
                                              blocked=True, cause="predicted")
             if self.image_hits:
                 return SafetyVerdict(False, f"{self.image_hits[-1][1]} over the pad (image)", blocked=True, cause="obstacle")
@@ -147,6 +180,12 @@ class PadSafetyMonitor:
             return traffic
         with self._lock:
             return self._evidence(now, height_above_pad_m)
+
+    def _where(self, tr: GroundTrack) -> str:
+        """On the pad, or how far inside the margin."""
+        pose = self.pad_pose()
+        d = polygon_distance(tr.footprint(), pad_polygon_ne(pose[0], pose[1], self.pad_size_m, 0.0)) if pose else 0.0
+        return "on the pad" if d <= 0 else f"{max(self.cfg.margin_m - d, 0.0):.1f} m inside the margin"
 
     def _traffic(self, now: float) -> SafetyVerdict | None:
         if self.traffic is None:
