@@ -57,6 +57,7 @@ PRINT_MATCH_IOU = 0.5
 PRINT_MATCH_MAX_DT_S = 0.3
 # A landing-zone track this close to the zone's edge may have left it: its absence there is no proof.
 ZONE_EDGE_M = 0.5
+MOVING_PAD_EXCLUSION_M = 0.3
 
 
 def _tilt(r_nb: np.ndarray) -> float:
@@ -422,7 +423,9 @@ class LandingZonePerception(NewestFrameWatcher):
         if pose is None or pad is None or ground is None:
             return
         zone = zone_polygon(pad[0], pad[1], self.pad_size_m, self.reach_m)
-        own = zone_polygon(pad[0], pad[1], self.pad_size_m, 0.0) if self.pad_moves else None
+        # A moving pad's print moves over the ground: not evidence of anything (grown a little: the
+        # estimate lags the print's edges).
+        own = zone_polygon(pad[0], pad[1], self.pad_size_m, MOVING_PAD_EXCLUSION_M) if self.pad_moves else None
         look = self.check.look(image, stamp, pose, ground, zone, own)
         self.last_look = look
         inside = zone_polygon(pad[0], pad[1], self.pad_size_m, self.reach_m - ZONE_EDGE_M)

@@ -161,6 +161,8 @@ def study_mission(mission_path: Path, start_height_m: float, detector: str) -> L
     overrides = list(STUDY_OVERRIDES) + [f"approach.altitude_m={start_height_m:.2f}"]
     if detector != "ground_truth":
         overrides[0] = f"safety.obstacles.source={detector}"
+    if detector == "none":  # the landing-zone check alone (with the pad-surface check)
+        overrides.append("safety.zone.enabled=true")
     return load_mission(mission_path, overrides)
 
 

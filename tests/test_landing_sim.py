@@ -117,7 +117,7 @@ def test_sim_command_lands_from_20m_within_5cm_prints_its_phases_and_writes_a_fl
     (folder,) = list(tmp_path.iterdir())
     log = [json.loads(line) for line in (folder / "log.jsonl").read_text().splitlines()]
     kinds = {r["kind"] for r in log}
-    assert {"frame", "control", "event", "zone"} <= kinds <= {"frame", "control", "event", "obstacles", "zone"}
+    assert {"frame", "control", "event"} <= kinds <= {"frame", "control", "event", "obstacles", "zone"}
     seen = [r for r in log if r["kind"] == "frame" and "pad_ned" in r]
     assert seen and len(seen[-1]["pad_cov"]) == 6 and seen[-1]["pad_cov"][0] > 0  # the estimate's covariance
     assert [r["phase"] for r in log if r["kind"] == "event" and r["event"] == "transition"][-1] == "landed"

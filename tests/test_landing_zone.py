@@ -35,7 +35,7 @@ def fly_past(obstacles=(), states=lambda t, h: None, path=None, seconds=12.0, gr
     renderer = SceneRenderer(cam, pad, (0.0, 0.0), heading, seed=seed, obstacles=obstacles, ground=Ground(texture=ground),
                              sun=Sun(azimuth_rate_deg_s=1.0), clouds=Clouds(count=2, size_m=12.0, speed_m_s=3.0))
     safety = loaded.mission.safety
-    check = LandingZoneCheck(cam, mount, safety.zone)
+    check = LandingZoneCheck(cam, mount, safety.zone.model_copy(update={"enabled": True}))
     zone = zone_polygon(np.zeros(2), heading, pad.size_m, safety.margin_m + safety.zone.watch_m)
     rng = np.random.default_rng(seed)
     path = path or (lambda t: (*(np.array([-3.0, 2.0]) * max(0.0, 1 - t / 3)), 10.0 - 0.9 * max(0.0, t - 3.5)))
@@ -97,7 +97,7 @@ def test_hovering_judges_motion_but_no_heights():
 
 
 def test_a_zone_track_holds_names_its_height_and_survives_looks_that_cannot_judge_heights():
-    cfg = SafetyConfig()
+    cfg = SafetyConfig(zone={"enabled": True})
     monitor = PadSafetyMonitor(cfg, 1.2, lambda: (np.zeros(2), 0.0), False)
     square = np.array([[0.7, 0.0], [0.7, 0.3], [1.0, 0.3], [1.0, 0.0]])  # 0.1 m beyond the pad's edge
     for k in range(6):

@@ -16,7 +16,7 @@ pytestmark = pytest.mark.sim  # safety scenarios flown in real time against the 
 
 def outcome_and_metrics(name, *overrides, zone=False):
     # The class detector's path on its own (test_landing_zone_sim.py flies the landing-zone check alone).
-    loaded = load_mission_for(name, [*overrides, *(() if zone else ("safety.zone.enabled=false",))])
+    loaded = load_mission_for(name, [*overrides, f"safety.zone.enabled={str(zone).lower()}"])
     out = fly(name, mission=loaded)
     m = safety_metrics(out, loaded)
     r = out.result

@@ -71,6 +71,7 @@ HEIGHT_SIGMAS = 3.0  # standing: its parallax is this many of its sigmas
 MOTION_SIGMAS = 5.0  # moving: its residual is this many of its sigmas off every static height
 MIN_MOTION_PX = 4.0  # full-resolution pixels
 MIN_MOTION_M = 0.08  # on the ground, between the two frames: less is tracking noise near the ground
+MIN_PARALLAX_M = 0.025  # a standing corner's shift off the ground, on the ground (wind-blown grass shifts less)
 MIN_HEIGHT_SENSITIVITY_PX_M = 1.0  # less parallax than this per metre of height: no height from it
 HEIGHT_GRID_STEP_M = 0.1
 MAX_STATIC_HEIGHT_M = 4.0  # a static point is at most this high (people, cars, vans, stacked boxes)
@@ -248,8 +249,12 @@ class LandingZoneCheck:
         sensitivity = np.linalg.norm(curve[:, one_up] - curve[:, zero], axis=1) / max(heights[one_up], 1e-6)
         metres_per_px = depth / self.camera.fx
         moving = (off_curve > np.maximum(MIN_MOTION_PX, MOTION_SIGMAS * sigma)) & (off_curve * metres_per_px > MIN_MOTION_M)
+        # Grass swaying in the wind shifts its texture by millimetres between the frames; low over
+        # the ground that is many pixels, and a parallax of some height. A thing standing there
+        # shifts its image by at least MIN_PARALLAX_M on the ground.
+        shift_m = np.linalg.norm(residual, axis=1) * metres_per_px
         standing = ~moving & heights_judged & (sensitivity >= MIN_HEIGHT_SENSITIVITY_PX_M) & (height >= self.cfg.min_height_m) \
-            & (height * sensitivity >= HEIGHT_SIGMAS * sigma)
+            & (height * sensitivity >= HEIGHT_SIGMAS * sigma) & (shift_m >= MIN_PARALLAX_M)
         out = []
         if standing.any():
             feet = self._ray_points(a_ideal[standing], kf, height[standing])[:, :2]
@@ -260,8 +265,11 @@ class LandingZoneCheck:
                 if self._own_shadow(flat_now[group], flat_then[group], kf, old):
                     continue
                 h = float(np.percentile(height[standing][group], 80))
-                out.append(ZoneFinding(_footprint(feet[group], "object", min(1.0, len(group) / 10), h), "standing", h,
-                                       len(group)))
+                # Standing is the hypothesis of a static point: its velocity is zero, measured so
+                # (a track's footprint otherwise wanders as other corners of it are found, and
+                # the wander looks like a walk towards the pad).
+                out.append(ZoneFinding(_footprint(feet[group], "object", min(1.0, len(group) / 10), h, np.zeros(2)),
+                                       "standing", h, len(group)))
         if motion_judged and moving.any():
             ground_now = self._ray_points(a_ideal[moving], kf, np.zeros(moving.sum()))[:, :2]
             ground_then = self._ground_of(b_ideal[moving], old)
