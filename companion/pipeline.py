@@ -32,7 +32,7 @@ from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, 
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
 from .perception.pad import PadDetector, PadObservation
-from .safety.landing_zone import LandingZoneCheck, ZoneLook, zone_polygon
+from .safety.landing_zone import LandingZoneCheck, zone_polygon
 from .safety.monitor import PadLook, PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
 from .safety.overlap import boxes_overlap, footprint_on_ground, is_printed_feature
@@ -411,7 +411,6 @@ class LandingZonePerception(NewestFrameWatcher):
         self.recorder = recorder
         self.pad_moves = pad_moves
         self.expected_pad = expected_pad or (lambda: None)
-        self.last_look: ZoneLook | None = None
 
     def process(self, image: np.ndarray, stamp: float) -> None:
         self.frames_processed += 1
@@ -427,7 +426,6 @@ class LandingZonePerception(NewestFrameWatcher):
         # estimate lags the print's edges).
         own = zone_polygon(pad[0], pad[1], self.pad_size_m, MOVING_PAD_EXCLUSION_M) if self.pad_moves else None
         look = self.check.look(image, stamp, pose, ground, zone, own)
-        self.last_look = look
         inside = zone_polygon(pad[0], pad[1], self.pad_size_m, self.reach_m - ZONE_EDGE_M)
 
         def in_view(ne):

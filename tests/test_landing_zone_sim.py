@@ -7,7 +7,6 @@ descent), never by what the companion believed."""
 import asyncio
 import json
 
-import numpy as np
 import pytest
 
 from companion.landing.phases import Phase
@@ -16,7 +15,8 @@ from sitl.run import simulate
 from sitl.safety_study import safety_metrics
 from sitl.scenario import load_scenario
 
-from .conftest import fly, load_mission_for
+from .conftest import load_mission_for
+from .test_safety_sim import height_at, outcome_and_metrics
 
 pytestmark = pytest.mark.sim  # landings flown in real time against the fake autopilot
 
@@ -24,20 +24,7 @@ ZONE_ONLY = ("safety.obstacles.source=none", "safety.zone.enabled=true")
 
 
 def flown(name, *overrides):
-    loaded = load_mission_for(name, [*ZONE_ONLY, *overrides])
-    out = fly(name, mission=loaded)
-    m = safety_metrics(out, loaded)
-    r = out.result
-    t0 = r.started_t if r else 0.0
-    print(f"\n{name}: outcome={m.outcome} error={m.landing_error_m} holds={m.hold_reasons} "
-          f"entry={None if m.margin_entry_t is None else round(m.margin_entry_t - t0, 2)} s "
-          f"first hold={None if m.first_hold_t is None else round(m.first_hold_t - t0, 2)} s; safety={r.safety if r else None}")
-    return out, m
-
-
-def height_at(out, t):
-    tr = out.record.trajectory()
-    return float(-tr[np.argmin(abs(tr[:, 0] - t)), 3])
+    return outcome_and_metrics(name, "safety.obstacles.source=none", *overrides, zone=True)
 
 
 def zone_events(folder):

@@ -133,7 +133,9 @@ class LandingZoneCheck:
         self._k = camera.matrix
         self._k_inv = np.linalg.inv(camera.matrix)
         self.frames: deque[_Keyframe] = deque()
-        self.looks = 0
+        # The ground mapping's grid, in ideal full-resolution pixels (the same for every pair).
+        gx, gy = np.meshgrid(np.linspace(0, self.size[0] - 1, MAP_GRID[0]), np.linspace(0, self.size[1] - 1, MAP_GRID[1]))
+        self._grid_ideal = camera.undistort_points(np.column_stack([gx.ravel(), gy.ravel()]) / self.scale)
         self._off_ground: deque = deque()  # (t, centre, vehicle north/east, height) of recent findings
 
     # ------------------------------------------------------------------ one frame
@@ -144,7 +146,6 @@ class LandingZoneCheck:
         the ground's local down coordinate; zone_ne: the polygon (N, 2) to judge (the pad, its margin
         and the ring watched around it); pad_ne: the pad's own outline where it moves (its print is
         then not ground), else None."""
-        self.looks += 1
         r_nc, centre = self.projector.camera_in_ned(pose)
         kf = _Keyframe(t, self._highpass(image), r_nc, centre, np.asarray(pose.position_ned[:2], float), ground_down_m)
         far, near = self._partner(kf), self._previous(kf)
@@ -406,9 +407,7 @@ class LandingZoneCheck:
         """For each working pixel of kf, where the ground seen there appears in `old` (working
         pixels): the pose's prediction, on a coarse grid, interpolated."""
         w, h = self.size
-        gx, gy = np.meshgrid(np.linspace(0, w - 1, MAP_GRID[0]), np.linspace(0, h - 1, MAP_GRID[1]))
-        grid = np.column_stack([gx.ravel(), gy.ravel()])
-        ground = self._ray_points(self.camera.undistort_points(grid / self.scale), kf, np.zeros(len(grid)))
+        ground = self._ray_points(self._grid_ideal, kf, np.zeros(len(self._grid_ideal)))
         seen = self._to_image(ground, old.r_nc, old.centre, clip=False) * self.scale
         seen[~np.all(np.isfinite(ground), axis=1)] = -1e4
         mx = cv2.resize(seen[:, 0].reshape(MAP_GRID[1], MAP_GRID[0]).astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
