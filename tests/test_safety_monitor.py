@@ -3,6 +3,7 @@ check on rendered frames."""
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
@@ -170,6 +171,51 @@ def test_a_pose_that_is_off_is_no_evidence_not_a_covered_pad(scene, offset_m):
     assert check.check(img, obs).judged  # the true pose: judged, and clear
     rep = check.check(img, off)
     assert not rep.judged and rep.misregistered, rep
+
+
+def shadowed_look(demo_mission, height, sun, obstacle, colour_of_sheet=None):
+    """The pad from `height` with the vehicle's own shadow and `obstacle` (kind, north, east)
+    casting theirs; colour_of_sheet: a flat sheet of that BGR colour laid over a quarter of it."""
+    from sitl.scenario import Sun
+
+    cam = CameraModel.from_config(demo_mission.camera)
+    pad = ArucoPadGeometry.from_config(demo_mission.mission.pad.aruco)
+    mount = demo_mission.vehicle.camera_mount
+    kind, north, east = obstacle
+    renderer = SceneRenderer(cam, pad, (0.0, 0.0), math.radians(30), seed=2, sun=Sun(**sun),
+                             obstacles=(SimObstacle(kind=kind, path=(ObstacleWaypoint(north_m=north, east_m=east),)),))
+    pos = np.array([-0.2, 0.1, -height])
+    pose = camera_pose(pos, 0.02, -0.01, math.radians(30), mount.offset_frd_m, 0.0)
+    img = renderer.render(pose, None, np.array([[1.0, north, east, 0.3]]), vehicle=(pos, math.radians(30)))
+    img = np.clip(img + np.random.default_rng(0).normal(0, 2.0, img.shape), 0, 255).astype(np.uint8)
+    obs = ArucoPadDetector(pad, cam).detect(img, 0.0)
+    assert obs is not None
+    if colour_of_sheet is not None:  # a flat sheet over the pad's -y, +x quarter (its print hidden)
+        corners = np.array([[0.6, -0.6, 0], [0.6, 0, 0], [0, 0, 0], [0, -0.6, 0]], float)
+        rvec, _ = cv2.Rodrigues(obs.rotation_cam_from_pad)
+        px, _ = cv2.projectPoints(corners, rvec, obs.translation_cam_m, cam.matrix, cam.distortion)
+        cv2.fillConvexPoly(img, px.reshape(-1, 2).astype(np.int32), colour_of_sheet)
+    return PadSurfaceCheck(pad, cam).check(img, obs)
+
+
+@pytest.mark.parametrize("height", [0.8, 2.0, 4.0])
+@pytest.mark.parametrize("sun", [dict(azimuth_deg=0, elevation_deg=20), dict(azimuth_deg=200, elevation_deg=35),
+                                 dict(azimuth_deg=135, elevation_deg=75)])
+def test_shadows_across_the_pad_read_clear(demo_mission, height, sun):
+    """The vehicle's own shadow under it, and a long one of a person standing 1.5 m from the pad's
+    centre, across the print: with the vehicle's shadow on by default, the old check (one light
+    level for the whole pad) held landings on PX4-like runs (5-20 % of the pad 'covered')."""
+    rep = shadowed_look(demo_mission, height, sun, ("person", 1.5 * math.cos(math.radians(sun["azimuth_deg"])),
+                                                      1.5 * math.sin(math.radians(sun["azimuth_deg"]))))
+    assert rep.judged and rep.covered_fraction < SafetyConfig().occlusion_fraction / 2, rep
+
+
+@pytest.mark.parametrize("sheet", [(70, 130, 175), (40, 40, 40), (120, 60, 20)])  # cardboard, black, navy
+def test_a_flat_sheet_is_no_shadow(demo_mission, sheet):
+    """What a second light level could explain in brightness is still covered where it changes
+    the white's colour (cardboard, navy) or is darker than any shadow (black)."""
+    rep = shadowed_look(demo_mission, 3.0, dict(azimuth_deg=0, elevation_deg=30), ("person", 1.5, 0.0), sheet)
+    assert rep.covered_fraction >= 0.15, rep
 
 
 def test_a_pad_too_small_in_the_image_is_not_judged(scene):

@@ -32,6 +32,22 @@ TEMPLATE_PX_PER_CELL = 24
 # matching the drawing: over the best-fitting three quarters of the samples, the seen and
 # printed pad still correlate strongly. Below this, the look is not judged.
 MIN_REGISTRATION_CORRELATION = 0.6
+# A shadow on the pad (the vehicle's own, a person's beside it, a cloud's) darkens the print
+# without changing it: black and white alike, by one factor, down to the light the sky still
+# gives (a tenth to a fifth of the sun's on a clear day, 0.35-0.5 in a camera's gamma-encoded
+# pixel values: darker than that is something on the pad); a sunlit patch on a pad otherwise in shade
+# brightens it the same way. So each cell may show the drawing at two light levels, its samples
+# each at one of them (a shadow's edge is sharp): 1, and the level its white samples show when it
+# is not 1. What that cannot explain (a pattern that is not the print's, something darker than any
+# shadow, a light level that changes the white's colour) is covered.
+MIN_SHADE_FACTOR = 0.35
+SHADED_BEYOND = 0.15  # a white sample this far from the fitted white (as a ratio) is in other light
+# A shadow lit by the sky turns white slightly blue (by ~0.05 in chromaticity); a brown box, a
+# coloured sheet, clothing change it by 0.1-0.3. A grey object is told from a shadow only where it
+# hides the print's pattern (a limit, stated in docs/safety.md). A mono camera gives no colour:
+# there the light level is accepted on brightness alone.
+MAX_SHADOW_CHROMA_SHIFT = 0.08
+MIN_WHITE_SAMPLES = 4  # per cell, to judge its colour
 
 
 @dataclass(frozen=True)
@@ -89,6 +105,8 @@ class PadSurfaceCheck:
         mx = proj[..., 0].astype(np.float32)
         my = proj[..., 1].astype(np.float32)
         seen = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32)
+        colour = None if image.ndim == 2 else \
+            cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0).astype(np.float32)
         inside = (mx >= 1) & (mx < w - 2) & (my >= 1) & (my < h - 2)
         cells_inside = inside.reshape(n, k, n, k).all(axis=(1, 3))
         if not cells_inside.any():
@@ -104,10 +122,42 @@ class PadSurfaceCheck:
         contrast = float(gain)  # grey levels from black to white
         if contrast < MIN_CONTRAST_GREY:
             return PadSurfaceReport(obs.timestamp, 0, 0, contrast, np.zeros((n, n), bool))
-        diff = np.abs(seen.ravel() - (gain * self._template + offset)) / gain
+        expected = gain * self._template + offset
+        level = self._light_levels(seen.ravel(), expected, colour, mask, keep)
+        as_drawn = np.abs(seen.ravel() - expected)
+        in_other_light = np.abs(seen.ravel() - level.repeat(k, axis=0).repeat(k, axis=1).ravel() * expected)
+        diff = np.minimum(as_drawn, in_other_light) / gain
         cell_diff = diff.reshape(n, k, n, k).mean(axis=(1, 3))
         covered = cells_inside & (cell_diff > CELL_DIFFERENCE_THRESHOLD)
         return PadSurfaceReport(obs.timestamp, int(cells_inside.sum()), int(covered.sum()), contrast, covered)
+
+    def _light_levels(self, seen: np.ndarray, expected: np.ndarray, colour: np.ndarray | None,
+                      mask: np.ndarray, keep: np.ndarray) -> np.ndarray:
+        """(CELLS, CELLS): each cell's second light level, the median ratio seen / drawn over its
+        white samples in other light (1 where there are too few, or where their colour is not the
+        pad's white in that light)."""
+        n, k = CELLS_PER_SIDE, SAMPLES_PER_CELL
+        white = (self._template > 0.75) & mask
+        ratio = seen / np.maximum(expected, 1.0)
+        other = white & (np.abs(ratio - 1.0) > SHADED_BEYOND) & (ratio >= MIN_SHADE_FACTOR) & (ratio <= 1.0 / MIN_SHADE_FACTOR)
+        cells = lambda a: a.reshape(n, k, n, k).transpose(0, 2, 1, 3).reshape(n, n, k * k)  # noqa: E731
+        count = cells(other).sum(axis=2)
+        ordered = np.sort(np.where(cells(other), cells(ratio), np.inf), axis=2)
+        level = np.take_along_axis(ordered, np.maximum(count - 1, 0)[..., None] // 2, axis=2)[..., 0]
+        enough = count >= MIN_WHITE_SAMPLES
+        if colour is not None:
+            bgr = colour.reshape(-1, 3)
+            chroma = bgr / np.maximum(bgr.sum(axis=1, keepdims=True), 1.0)
+            fitting = np.zeros(len(white), bool)
+            fitting[np.flatnonzero(mask)[keep]] = True
+            lit = white & fitting
+            if lit.sum() >= MIN_WHITE_SAMPLES:
+                reference = chroma[lit].mean(axis=0)
+                w = cells(other)[..., None]
+                per = np.stack([cells(chroma[:, c]) for c in range(3)], axis=-1)
+                mean = (per * w).sum(axis=2) / np.maximum(count, 1)[..., None]
+                enough &= np.linalg.norm(mean - reference, axis=-1) <= MAX_SHADOW_CHROMA_SHIFT
+        return np.where(enough, level, 1.0)
 
     @staticmethod
     def _fit(template: np.ndarray, seen: np.ndarray) -> tuple[float, float, np.ndarray] | None:
