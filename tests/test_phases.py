@@ -466,6 +466,31 @@ def test_a_touchdown_during_an_outage_is_final(demo_mission, disarmed):
 
 
 @pytest.mark.sim  # a whole landing in real time against the kinematic double
+def test_an_outage_in_the_final_descent_is_never_resumed_into_a_climb(demo_mission):
+    """The link comes back in the autopilot's failsafe HOLD with the vehicle hovering centimetres
+    up, no contact in its state and the pad out of view: resuming would climb to find the pad
+    (a retry on PX4-like runs); the autopilot's LAND finishes the landing in place instead."""
+    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
+    pipe = ScriptedPipeline()
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"},
+                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    machine = LandingStateMachine(m, link, pipe)
+
+    def hovering_in_hold(link):
+        link.pos[2] = -0.3  # held where the failsafe caught it (the fake link holds its height)
+        link.control_loss = ControlLoss(time.monotonic(), "HOLD", "failsafe", failsafe=True)
+        pipe.visible = False
+
+    link.on_outage_end = hovering_in_hold
+    outage_in(machine, link, Phase.TOUCHDOWN, 1.6)
+    result = run(machine)
+    seq = phases(result)
+    assert seq[-3:] == [Phase.TOUCHDOWN, Phase.LINK_LOST, Phase.FALLBACK], seq
+    assert "final descent" in result.transitions[-1].reason
+    assert link.offboard_starts == 1 and link.handovers == ["LAND"]  # no OFFBOARD again, no climb
+
+
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
 @pytest.mark.parametrize("failsafe", [False, True])
 def test_only_a_confirmed_failsafe_is_resumed_after_an_outage(demo_mission, failsafe):
     link = FakeLink(start_ned=(0.0, 0.0, -4.0))

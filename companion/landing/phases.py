@@ -67,6 +67,11 @@ BLIND_RISE_SPEED_M_S = 0.2  # below the commit height, not committed and the pad
 # The autopilot should declare the landing within about LNDMC_TRIG_TIME (1 s) of contact; if it
 # has not after this, its LAND mode finishes on the ground (not a blind landing: we are down).
 CONTACT_HANDOVER_S = 5.0
+# Link back after an outage that began in the final descent: the vehicle is on the ground or
+# within centimetres of it, and out of the camera's view of the pad. The state heard since is
+# given this long to show the contact (the first samples after a silence are few and noisy); then
+# the autopilot's LAND finishes it in place. Never a resume there: it would climb to see the pad.
+CONTACT_AFTER_OUTAGE_S = 1.0
 # The landing error the companion reports is its own estimate (pad estimate against its own
 # position), not the truth; these make it one not to trust in the flight record.
 ESTIMATE_DOUBT_NIS = 9.0  # median normalised innovation; ~2.4 when measurements agree
@@ -167,6 +172,7 @@ class _Context:
     descended_s: float = 0.0  # touchdown: time spent descending (not paused)
     tick_t: float | None = None  # touchdown: the previous tick
     commit_height_m: float = 0.0  # touchdown: the height it committed at
+    link_back_t: float | None = None  # link_lost: when the autopilot's state was heard again
 
 
 class LandingStateMachine:
@@ -784,6 +790,20 @@ class LandingStateMachine:
         # Decide on what the autopilot says now, not on what it said before the outage.
         if not self._telemetry_stale() and self._status_heard_since(self.ctx.entered_t):
             loss = link.control_loss
+            self.ctx.link_back_t = self.ctx.link_back_t or self.now()
+            if self.link_lost_from is Phase.TOUCHDOWN and loss is None and link.telemetry.flight_mode == "OFFBOARD":
+                await self.switch_to_touchdown("link back, still in OFFBOARD: finishing the touchdown")
+                return
+            if self.link_lost_from is Phase.TOUCHDOWN and loss is not None and loss.failsafe:
+                # (contact, once seen, ends the landing in the guards before this runs)
+                if self.now() - self.ctx.link_back_t >= CONTACT_AFTER_OUTAGE_S:
+                    t = link.telemetry
+                    await self.switch_to_fallback(
+                        f"link back in the final descent, no contact seen in {CONTACT_AFTER_OUTAGE_S:.0f} s "
+                        f"({self.height_above_pad():.2f} m above the pad by the estimate, "
+                        f"{float(t.velocity_ned[2]):+.2f} m/s down)", action="land")
+                    return
+                return  # (nothing is sent: the autopilot has control)
             if loss is None and link.telemetry.flight_mode == "OFFBOARD":
                 await self._resume_after_outage("link back, still in OFFBOARD")
                 return
