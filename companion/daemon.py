@@ -183,7 +183,8 @@ async def fly_landing(loaded: LoadedMission, link, frames: FrameSource, safety: 
             frames, LandingZoneCheck(camera, loaded.vehicle.camera_mount, zone), link.history, monitor,
             lambda: pad_pose(pipeline, math.radians(m.pad.heading_deg)), lambda: ground_down(pipeline),
             pad_geometry(loaded).size_m, m.safety.margin_m + zone.watch_m, zone.rate_hz, recorder, zone_active,
-            pad_moves=m.estimation.pad_motion == "moving", expected_pad=lambda: expected_pad(board, m)))
+            pad_moves=m.estimation.pad_motion == "moving", expected_pad=lambda: expected_pad(board, m),
+            pad_velocity=lambda: None if pipeline.estimate is None else pipeline.estimate.velocity_ne))
     pipeline.start()
     for w in watchers:
         w.start()

@@ -393,13 +393,13 @@ class LandingZonePerception(NewestFrameWatcher):
 
     def __init__(self, frames: FrameSource, check: LandingZoneCheck, history: StateHistory, monitor: PadSafetyMonitor,
                  pad_pose, ground_down_m, pad_size_m: float, reach_m: float, rate_hz: float, recorder=None, active=None,
-                 pad_moves: bool = False, expected_pad=None):
+                 pad_moves: bool = False, expected_pad=None, pad_velocity=None):
         """pad_pose(): ((north, east), heading rad) of the pad estimate, or None; ground_down_m(): the
         ground's local down coordinate, or None; expected_pad(): ((north, east, down), heading rad)
         where the mission says the pad is, or None, used until the camera has found it (the approach
         flies sideways: the most parallax of the whole landing); reach_m: how far beyond the pad's
         edge to judge (the margin and the ring watched around it); pad_moves: the pad's print moves
-        (a moving pad), so it is not ground."""
+        (a moving pad), so it is not ground; pad_velocity(): its velocity (north, east m/s), or None."""
         super().__init__(frames, rate_hz, active)
         self.check = check
         self.history = history
@@ -411,6 +411,7 @@ class LandingZonePerception(NewestFrameWatcher):
         self.recorder = recorder
         self.pad_moves = pad_moves
         self.expected_pad = expected_pad or (lambda: None)
+        self.pad_velocity = pad_velocity or (lambda: None)
 
     def process(self, image: np.ndarray, stamp: float) -> None:
         self.frames_processed += 1
@@ -425,7 +426,7 @@ class LandingZonePerception(NewestFrameWatcher):
         # A moving pad's print moves over the ground: not evidence of anything (grown a little: the
         # estimate lags the print's edges).
         own = zone_polygon(pad[0], pad[1], self.pad_size_m, MOVING_PAD_EXCLUSION_M) if self.pad_moves else None
-        look = self.check.look(image, stamp, pose, ground, zone, own)
+        look = self.check.look(image, stamp, pose, ground, zone, own, self.pad_velocity() if own is not None else None)
         inside = zone_polygon(pad[0], pad[1], self.pad_size_m, self.reach_m - ZONE_EDGE_M)
 
         def in_view(ne):

@@ -141,11 +141,12 @@ class LandingZoneCheck:
     # ------------------------------------------------------------------ one frame
 
     def look(self, image: np.ndarray, t: float, pose, ground_down_m: float, zone_ne: np.ndarray,
-             pad_ne: np.ndarray | None = None) -> ZoneLook:
+             pad_ne: np.ndarray | None = None, pad_velocity_ne=None) -> ZoneLook:
         """image: the frame (BGR or grey); pose: the vehicle's pose at its capture time; ground_down_m:
         the ground's local down coordinate; zone_ne: the polygon (N, 2) to judge (the pad, its margin
         and the ring watched around it); pad_ne: the pad's own outline where it moves (its print is
-        then not ground), else None."""
+        then not ground), else None; pad_velocity_ne: how fast it moves (m/s): what it covered in
+        the older frame of a pair is not ground either."""
         r_nc, centre = self.projector.camera_in_ned(pose)
         kf = _Keyframe(t, self._highpass(image), r_nc, centre, np.asarray(pose.position_ned[:2], float), ground_down_m)
         far, near = self._partner(kf), self._previous(kf)
@@ -169,15 +170,20 @@ class LandingZoneCheck:
             return ZoneLook(t, False, baseline_m=baseline, why="too little texture")
         a_ideal = self.camera.undistort_points(pts / self.scale)
         ground_a = self._ray_points(a_ideal, kf, np.zeros(len(pts)))
-        in_zone = self.inside(ground_a[:, :2], zone_ne)
-        if pad_ne is not None:
-            in_zone &= ~self.inside(ground_a[:, :2], pad_ne)
+        in_zone_now = self.inside(ground_a[:, :2], zone_ne)
         findings, why, heights_judged, corners = [], "", False, 0
         for old, heights, motion in pairs:
+            # A moving pad's print is no ground: left out of the ground's fit too (seen large from
+            # low down, its corners can outnumber the ground's and the fit follow the print).
+            ground = ~self._swept_by_pad(ground_a[:, :2], pad_ne, pad_velocity_ne, t - old.t)
+            in_zone = in_zone_now & ground
             # Over the newest pair only the zone's corners are tracked (motion matters only there).
-            use = np.ones(len(pts), bool) if heights or len(pairs) == 1 else in_zone
+            use = ground if heights or len(pairs) == 1 else in_zone
             if use.sum() < MIN_RANSAC_INLIERS:
-                use = np.ones(len(pts), bool)
+                use = ground
+            if use.sum() < MIN_RANSAC_INLIERS:
+                why = why or "too little ground texture beside the moving pad"
+                continue
             pair = self._residuals(kf, old, pts[use], a_ideal[use], ground_a[use])
             if isinstance(pair, str):
                 why = why or pair
@@ -193,6 +199,16 @@ class LandingZoneCheck:
         if not corners:
             return ZoneLook(t, False, baseline_m=baseline, why=why)
         return ZoneLook(t, True, tuple(findings), heights_judged, corners, baseline)
+
+    def _swept_by_pad(self, points_ne: np.ndarray, pad_ne, pad_velocity_ne, age_s: float) -> np.ndarray:
+        """Which points a moving pad covers now or covered age_s ago (none where it does not move)."""
+        if pad_ne is None:
+            return np.zeros(len(points_ne), bool)
+        outline = np.asarray(pad_ne, float)
+        if pad_velocity_ne is not None and np.all(np.isfinite(pad_velocity_ne)):
+            then = outline - np.asarray(pad_velocity_ne, float)[:2] * age_s
+            outline = cv2.convexHull(np.vstack([outline, then]).astype(np.float32)).reshape(-1, 2).astype(float)
+        return self.inside(points_ne, outline)
 
     def _residuals(self, kf: _Keyframe, old: _Keyframe, pts, a_ideal, ground_a):
         """Track the corners into the older frame and fit the ground: (tracked, the pose's ground
