@@ -419,11 +419,10 @@ class LandingZoneConfig(Strict):
     """The class-agnostic landing-zone check: what stands above the ground or moves on it near the pad,
     from the parallax and motion of tracked corners between frames (no model, no classes)."""
 
-    enabled: bool = False
-    """Run the check (it does not depend on the obstacle detector, and holds the descent on its own).
-    Off by default until its needless holds are fixed (swaying grass low over the pad, a moving pad's
-    print, a retry after a link outage at touchdown: docs/safety.md); the safety hold sways only
-    with it on."""
+    enabled: bool = True
+    """Run the check (it does not depend on the obstacle detector, and holds the descent on its own;
+    the safety hold sways only with it on). Off: only the detector's classes and the pad's print are
+    judged."""
     rate_hz: Annotated[float, Field(gt=0, le=30)] = 10.0
     """Frames per second it judges (on the newest frame)."""
     watch_m: NonNegFloat = 2.5
