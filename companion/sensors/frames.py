@@ -94,10 +94,11 @@ class FrameSource:
         deadline = time.monotonic() + timeout
         with self._cond:
             while True:
-                if self._error is not None:
-                    raise FrameSourceError(f"camera '{self.name}' failed: {self._error}")
+                # The last frame before a failure (a file's end, a device lost) is still delivered.
                 if self._latest is not None and self._latest.seq > after_seq:
                     return self._latest
+                if self._error is not None:
+                    raise FrameSourceError(f"camera '{self.name}' failed: {self._error}")
                 left = deadline - time.monotonic()
                 if left <= 0:
                     return None
