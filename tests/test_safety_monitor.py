@@ -210,6 +210,28 @@ def test_shadows_across_the_pad_read_clear(demo_mission, height, sun):
     assert rep.judged and rep.covered_fraction < SafetyConfig().occlusion_fraction / 2, rep
 
 
+@pytest.mark.parametrize("height", [2.7, 4.0])
+@pytest.mark.parametrize("where", [(0.3, 0.2), (-0.4, 0.3)])
+def test_a_person_in_grey_standing_on_the_pad_reads_covered(demo_mission, height, where):
+    """Grey clothing over the print's white is as dark as a shadow and as neutral; it also covers
+    black print, which a shadow leaves black, and that gives it away (the shade explanation taken
+    alone read 5-11 % here, and let a person walking across the pad through in the study)."""
+    from sitl.scenario import Sun
+
+    cam = CameraModel.from_config(demo_mission.camera)
+    pad = ArucoPadGeometry.from_config(demo_mission.mission.pad.aruco)
+    mount = demo_mission.vehicle.camera_mount
+    renderer = SceneRenderer(cam, pad, (0.0, 0.0), math.radians(30), seed=1, sun=Sun(azimuth_deg=13, elevation_deg=36),
+                             obstacles=(SimObstacle(kind="person", path=(ObstacleWaypoint(north_m=where[0], east_m=where[1]),)),))
+    pos = np.array([0.1, -0.1, -height])
+    pose = camera_pose(pos, 0.01, -0.01, math.radians(59), mount.offset_frd_m, 0.0)
+    img = renderer.render(pose, None, np.array([[1.0, *where, 0.8]]), vehicle=(pos, math.radians(59)))
+    obs = ArucoPadDetector(pad, cam).detect(img, 0.0)
+    assert obs is not None
+    rep = PadSurfaceCheck(pad, cam).check(img, obs)
+    assert rep.covered_fraction >= 0.12, rep
+
+
 @pytest.mark.parametrize("sheet", [(70, 130, 175), (40, 40, 40), (120, 60, 20)])  # cardboard, black, navy
 def test_a_flat_sheet_is_no_shadow(demo_mission, sheet):
     """What a second light level could explain in brightness is still covered where it changes

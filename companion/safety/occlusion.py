@@ -47,6 +47,7 @@ SHADED_BEYOND = 0.15  # a white sample this far from the fitted white (as a rati
 # hides the print's pattern (a limit, stated in docs/safety.md). A mono camera gives no colour:
 # there the light level is accepted on brightness alone.
 MAX_SHADOW_CHROMA_SHIFT = 0.08
+SHADE_NEIGHBOURS = np.array([[0, 1, 0], [1, 1, 1], [0, 1, 0]], np.uint8)
 MIN_WHITE_SAMPLES = 4  # per cell, to judge its colour
 
 
@@ -129,6 +130,11 @@ class PadSurfaceCheck:
         diff = np.minimum(as_drawn, in_other_light) / gain
         cell_diff = diff.reshape(n, k, n, k).mean(axis=(1, 3))
         covered = cells_inside & (cell_diff > CELL_DIFFERENCE_THRESHOLD)
+        # Something that covers the pad covers its white and its black: where black print beside
+        # a "shaded" cell is covered, the shade is that thing too (a shadow leaves black print black).
+        shaded = cells_inside & (level != 1.0)
+        grown = cv2.dilate(covered.astype(np.uint8), SHADE_NEIGHBOURS).astype(bool)
+        covered |= shaded & grown
         return PadSurfaceReport(obs.timestamp, int(cells_inside.sum()), int(covered.sum()), contrast, covered)
 
     def _light_levels(self, seen: np.ndarray, expected: np.ndarray, colour: np.ndarray | None,
