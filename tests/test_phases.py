@@ -431,6 +431,14 @@ def test_an_internal_failure_after_the_pilots_mode_commands_nothing_over_it(demo
     assert result.outcome is Phase.PILOT_OVERRIDE and link.handovers == []
 
 
+def resuming_after_outages(demo_mission):
+    """A landing from 4 m, descending fast, that resumes after an outage: (link, pipeline, machine)."""
+    link, pipe = FakeLink(start_ned=(0.0, 0.0, -4.0)), ScriptedPipeline()
+    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"},
+                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    return link, pipe, LandingStateMachine(m, link, pipe)
+
+
 def outage_in(machine, link, phase, seconds):
     def on_transition(p, reason):
         if p is phase and link.outage_until is None and Phase.LINK_LOST not in phases(machine):
@@ -442,11 +450,7 @@ def outage_in(machine, link, phase, seconds):
 @pytest.mark.sim  # a whole landing in real time against the kinematic double
 @pytest.mark.parametrize("disarmed", [False, True])
 def test_a_touchdown_during_an_outage_is_final(demo_mission, disarmed):
-    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
-    pipe = ScriptedPipeline()
-    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"},
-                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
-    machine = LandingStateMachine(m, link, pipe)
+    link, pipe, machine = resuming_after_outages(demo_mission)
 
     def landed_meanwhile(link):
         # The last setpoint carried it down; the autopilot landed it (and auto-disarmed, or not).
@@ -470,11 +474,7 @@ def test_an_outage_in_the_final_descent_is_never_resumed_into_a_climb(demo_missi
     """The link comes back in the autopilot's failsafe HOLD with the vehicle hovering centimetres
     up, no contact in its state and the pad out of view: resuming would climb to find the pad
     (a retry on PX4-like runs); the autopilot's LAND finishes the landing in place instead."""
-    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
-    pipe = ScriptedPipeline()
-    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"},
-                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
-    machine = LandingStateMachine(m, link, pipe)
+    link, pipe, machine = resuming_after_outages(demo_mission)
 
     def hovering_in_hold(link):
         link.pos[2] = -0.3  # held where the failsafe caught it (the fake link holds its height)
@@ -493,10 +493,7 @@ def test_an_outage_in_the_final_descent_is_never_resumed_into_a_climb(demo_missi
 @pytest.mark.sim  # a whole landing in real time against the kinematic double
 @pytest.mark.parametrize("failsafe", [False, True])
 def test_only_a_confirmed_failsafe_is_resumed_after_an_outage(demo_mission, failsafe):
-    link = FakeLink(start_ned=(0.0, 0.0, -4.0))
-    m = mission(demo_mission, approach={"altitude_m": 4.0}, link={"after_outage": "resume"},
-                descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
-    machine = LandingStateMachine(m, link, ScriptedPipeline())
+    link, _pipe, machine = resuming_after_outages(demo_mission)
 
     def hold_meanwhile(link):
         # HOLD in both cases; only the autopilot's failsafe report tells the two apart.
