@@ -24,7 +24,7 @@ RATE_HZ = 10.0
 
 
 def fly_past(obstacles=(), states=lambda t, h: None, path=None, seconds=12.0, ground="procedural", seed=1,
-             pose_error=True):
+             pose_error=True, lowest_m=1.5, ground_down_m=0.0, ring_m=None):
     """Looks of the check over a flight: path(t) -> (north, east, height) of the vehicle (default: in
     over the pad at 10 m, then down at 0.9 m/s); returns [(t, height, look)]."""
     loaded = load_mission(DEMO_MISSION)
@@ -36,14 +36,14 @@ def fly_past(obstacles=(), states=lambda t, h: None, path=None, seconds=12.0, gr
                              sun=Sun(azimuth_rate_deg_s=1.0), clouds=Clouds(count=2, size_m=12.0, speed_m_s=3.0))
     safety = loaded.mission.safety
     check = LandingZoneCheck(cam, mount, safety.zone.model_copy(update={"enabled": True}))
-    zone = zone_polygon(np.zeros(2), heading, pad.size_m, safety.margin_m + safety.zone.watch_m)
+    zone = zone_polygon(np.zeros(2), heading, pad.size_m, safety.margin_m + safety.zone.watch_m if ring_m is None else ring_m)
     rng = np.random.default_rng(seed)
     path = path or (lambda t: (*(np.array([-3.0, 2.0]) * max(0.0, 1 - t / 3)), 10.0 - 0.9 * max(0.0, t - 3.5)))
     err, att = np.zeros(3), np.zeros(3)
     out = []
     for t in np.arange(0.0, seconds, 1 / RATE_HZ):
         n, e, h = path(t)
-        if h < 1.5:
+        if h < lowest_m:
             break
         pos = np.array([n, e, -h])
         roll, pitch = 0.02 * math.sin(1.3 * t), 0.03 * math.sin(0.9 * t + 1)
@@ -53,7 +53,7 @@ def fly_past(obstacles=(), states=lambda t, h: None, path=None, seconds=12.0, gr
         if pose_error:  # the estimator's wander: a centimetre per look, a tenth of a degree
             err += rng.normal(0, 0.01, 3)
             att = 0.9 * att + rng.normal(0, 0.001, 3)
-        out.append((t, h, check.look(img, t, Pose(t, pos + err, roll + att[0], pitch + att[1], att[2]), 0.0, zone)))
+        out.append((t, h, check.look(img, t, Pose(t, pos + err, roll + att[0], pitch + att[1], att[2]), ground_down_m, zone)))
     return out
 
 
@@ -94,6 +94,19 @@ def test_a_person_walking_in_is_found_moving_with_its_velocity():
 def test_hovering_judges_motion_but_no_heights():
     looks = fly_past(path=lambda t: (0.0, 0.0, 8.0), seconds=2.0, pose_error=False)
     assert all(look.judged and not look.heights_judged for _t, _h, look in looks[1:])
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("ground_high_m", [0.8, 0.85])
+def test_a_camera_that_its_estimate_puts_decimetres_over_the_ground_is_no_failure(ground_high_m):
+    # PX4's height estimate is 0.3-0.6 m off. Descending from 1.2 to 0.9 m with the ground estimated
+    # this much too high, the camera is 0.4 m, then 0.1 m (by the estimate) over it: no height left
+    # to search, and the check searched an empty grid and failed the landing (CI, test_px4_like).
+    looks = fly_past(path=lambda t: (0.0, 0.0, 1.2 - 0.2 * t), seconds=1.5, pose_error=False, lowest_m=0.05,
+                     ground_down_m=-ground_high_m, ring_m=0.0)
+    judged = [look for _t, _h, look in looks if look.judged]
+    assert len(judged) >= 0.8 * len(looks), [look.why for _t, _h, look in looks]
+    assert not [f for look in judged for f in look.findings if f.kind == "standing"]
 
 
 def test_a_zone_track_holds_names_its_height_and_survives_looks_that_cannot_judge_heights():

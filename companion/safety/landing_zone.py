@@ -239,7 +239,10 @@ class LandingZoneCheck:
         if len(a_ideal) == 0:
             return []
         depth = kf.ground_down_m - kf.centre[2]
-        heights = np.arange(-self.cfg.min_height_m, min(MAX_STATIC_HEIGHT_M, depth - MIN_DEPTH_LEFT_M) + 1e-9, HEIGHT_GRID_STEP_M)
+        # The grid always reaches the ground: a camera (by its estimate) under MIN_DEPTH_LEFT_M over
+        # the ground has no height left to search, but motion is still judged against the ground.
+        top = max(0.0, min(MAX_STATIC_HEIGHT_M, depth - MIN_DEPTH_LEFT_M))
+        heights = np.arange(-self.cfg.min_height_m, top + 1e-9, HEIGHT_GRID_STEP_M)
         # Where each corner would appear in the older frame if it stood at each height, less where
         # it would as ground: each corner's parallax curve (n, H, 2). Along a ray from the newer
         # camera, the older camera sees a + lambda * b, lambda growing linearly as the height drops.
