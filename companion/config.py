@@ -528,6 +528,13 @@ class EstimationConfig(Strict):
     change within 0.5 s fits 5 s horizontally; 5-7 s down."""
     height_source: Literal["auto", "pnp", "similar_triangles", "rangefinder"] = "auto"
     """Height above the pad: best available source, or one forced."""
+    pad_following_below_m: NonNegFloat = 1.0
+    """Where the detector loses the pad this low (the camera's height over it, m), its pose is
+    carried on by the image motion of the print (the last half metre, where the camera, ahead of
+    the vehicle's centre, no longer sees a marker whole). 0: off (the last half metre is flown on
+    the autopilot's position alone)."""
+    pad_following_max_s: PositiveFloat = 2.0
+    """How long after the last detection the pad is followed so (s)."""
 
 
 class LinkConfig(Strict):

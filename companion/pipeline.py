@@ -32,6 +32,7 @@ from .estimation.target import PadMeasurement, TargetEstimate, TargetEstimator, 
 from .estimation.vehicle_state import StateHistory
 from .geometry import camera_rotation_in_body, rot_ned_from_body
 from .perception.pad import PadDetector, PadObservation
+from .perception.pad_following import PadFollower
 from .safety.landing_zone import LandingZoneCheck, zone_polygon
 from .safety.monitor import PadLook, PadSafetyMonitor
 from .safety.occlusion import PadSurfaceCheck
@@ -82,6 +83,7 @@ class PerceptionPipeline:
                                          frame_velocity_time_s=self.cfg.autopilot_velocity_error_time_s)
         self.last_frame_t = -math.inf
         self.last_observation: PadObservation | None = None
+        self.last_detection_t = -math.inf  # capture time of the last detection (not a followed pose)
         self.last_measurement: PadMeasurement | None = None
         self.frames_processed = 0
         self.detections = 0
@@ -99,6 +101,8 @@ class PerceptionPipeline:
         self.height_sources: dict[str, int] = {}
         self.surface_check = surface_check
         self.monitor = monitor
+        follow = camera is not None and self.cfg.pad_following_below_m > 0
+        self.follower = PadFollower(camera, self.cfg.pad_following_below_m, self.cfg.pad_following_max_s) if follow else None
 
     @property
     def estimate(self) -> TargetEstimate | None:
@@ -130,15 +134,24 @@ class PerceptionPipeline:
         self.frames_processed += 1
         if obs is None or pose is None or not self._track_box(obs):
             self._report_look(image, stamp, None)
+            followed = None
+            if obs is None and pose is not None and self.follower is not None:
+                followed = self.follower.follow(image, stamp, gravity)
+            if followed is not None:
+                self._add_followed(followed, pose, stamp)
+                return None
             if pose is not None and r_nb is not None:
                 self._height_over_the_pad(stamp, pose, r_nb, rangefinder)
             if self.recorder is not None:
                 self.recorder.frame(stamp, [], None, None)
             return None
         self._report_look(image, stamp, obs)
+        if self.follower is not None:
+            self.follower.detected(image, obs, gravity)
         m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose, r_nb, gravity, rangefinder)
         with self._lock:
             self.last_observation = obs
+            self.last_detection_t = obs.timestamp
             self.last_measurement = m
             self.detections += 1
             self.estimator.add(m)
@@ -147,11 +160,23 @@ class PerceptionPipeline:
             self.recorder.frame(stamp, obs.features_seen, estimate, self.last_height.source if self.last_height else None)
         return obs
 
+    def _add_followed(self, obs: PadObservation, pose, stamp: float) -> None:
+        """A pose the follower carried on: a measurement like a detection's (its height its own,
+        from the print's growth in the image), but no look at the pad for the safety checks."""
+        m = measurement_from_observation(obs, pose, self.mount)
+        with self._lock:
+            self.last_measurement = m
+            self.estimator.add(m)
+            estimate = self.estimator.estimate()
+        if self.recorder is not None:
+            self.recorder.frame(stamp, [], estimate, "followed")
+
     @property
     def counters(self) -> dict[str, int]:
         """What perception did with the frames, for the flight summary."""
+        followed = {} if self.follower is None else {"pad_followed": self.follower.followed, "following_lost": self.follower.lost}
         return {"frames": self.frames_processed, "pad_found": self.detections, "rejected_by_track": self.rejected_by_track,
-                **getattr(self.detector, "counters", {})}
+                **followed, **getattr(self.detector, "counters", {})}
 
     def _report_look(self, image: np.ndarray, stamp: float, obs: PadObservation | None) -> None:
         if self.monitor is None:

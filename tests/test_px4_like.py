@@ -22,6 +22,8 @@ def test_a_landing_that_px4s_land_detector_declares():
     assert "landing detected" in rec.events()
     assert "the autopilot reports the vehicle on the ground" in r.transitions[-1].reason
     assert len([e for e in rec.events() if e.startswith("touchdown")]) == 1
+    # Below the detector's floor the pad is followed by its print's image motion, not flown blind.
+    assert r.perception.get("pad_followed", 0) >= 3, r.perception
     # On the pad, not yet within the 5 cm aimed at: below ~0.35-0.5 m the camera (10 cm ahead of
     # the centre) loses the pad, and the autopilot's position, which wanders 0.2 m within seconds,
     # moves the vehicle unseen there. 3.3-24.3 cm over 26 runs here (median 8, 2 over 20 cm;
