@@ -130,6 +130,11 @@ class ScriptedPipeline:
                                        self.detections, known)
         return self._est
 
+    @property
+    def last_detection_t(self) -> float:
+        """Every scripted measurement is a detection (none is followed)."""
+        return self._est.last_measurement_t if self._est is not None else -math.inf
+
 
 def mission(demo, **changes) -> LoadedMission:
     m = demo.mission
@@ -360,6 +365,35 @@ def test_something_seen_during_touchdown_climbs_out(demo_mission):
     result = run(machine)
     assert phases(result)[-3:] == [Phase.TOUCHDOWN, Phase.SAFETY_HOLD, Phase.FALLBACK]
     assert link.telemetry.armed  # never touched down
+
+
+@pytest.mark.sim  # two whole landings in real time against the kinematic double
+@pytest.mark.parametrize("detected", [True, False])
+def test_a_push_in_the_final_descent_pauses_it_only_when_the_detector_sees_it(demo_mission, detected):
+    # Below the detector's floor the pad's pose is followed (by its print's image motion): that
+    # steers the final descent but does not pause it (a pause there is a hover a few decimetres
+    # up, which PX4's loop circled the pad in instead of settling).
+    class Pipeline(ScriptedPipeline):
+        @property
+        def last_detection_t(self):
+            return ScriptedPipeline.last_detection_t.fget(self) if detected else -math.inf
+
+    link = FakeLink(start_ned=(0.0, 0.0, -3.0))
+    pipeline = Pipeline()
+    m = mission(demo_mission, approach={"altitude_m": 3.0}, descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    machine = LandingStateMachine(m, link, pipeline)
+    committed = []
+
+    def on_transition(phase, reason):
+        committed.append(time.monotonic())
+        if phase is Phase.TOUCHDOWN:
+            pipeline.pad[1] += 0.25  # pushed a quarter metre off the pad, as seen
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert result.outcome is Phase.LANDED and phases(result)[-2:] == [Phase.TOUCHDOWN, Phase.LANDED]
+    paused = [sp for t, sp in link.sent if committed[-2] < t < committed[-1] and sp.down_m_s == 0.0]
+    assert bool(paused) is detected, paused[:3]
 
 
 @pytest.mark.sim  # a whole landing in real time against the kinematic double

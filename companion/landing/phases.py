@@ -714,9 +714,12 @@ class LandingStateMachine:
         # would never let the autopilot declare the landing.
         due_s = self.ctx.commit_height_m / speed + TOUCHDOWN_LATE_S
         due_down = self.ctx.descended_s > due_s or self.elapsed() > due_s + TOUCHDOWN_PAUSE_BUDGET_S
-        # Only a push that the camera sees pauses: out of view the error shown is the estimate's
-        # drift as much as the vehicle's, and a pause there is more time drifting blind.
-        seen = est.age(self.now()) < self.m.descent.max_estimate_age_s
+        # Only a push that the detector sees pauses: out of view the error shown is the estimate's
+        # drift as much as the vehicle's, and a pause there is more time drifting blind. Followed
+        # (not detected) poses steer the descent but do not pause it: below the detector's floor
+        # a pause is a hover a few decimetres up, where PX4's loop circled the pad by 10 cm for
+        # the whole pause budget (SIH) instead of settling.
+        seen = self.now() - self.pipeline.last_detection_t < self.m.descent.max_estimate_age_s
         pause = (seen and not due_down and height > TOUCHDOWN_NO_PAUSE_BELOW_M
                  and not self.centering.inside_cone(error, height))
         if due_down:
