@@ -129,13 +129,20 @@ def solve_level_pose(obj_xy: np.ndarray, img: np.ndarray, camera, gravity_cam: n
         return None
     yaw = np.arctan2(b, a)
     scale = np.hypot(a, b) / spread
-    height = 1.0 / scale
     c, s = np.cos(yaw), np.sin(yaw)
-    r_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    t_level = np.array([*((mq - scale * r_level[:2, :2] @ mp) * height), height])
-    rot = turn.T @ r_level
+    rot, tvec = pose_from_level_similarity(yaw, scale, mq - scale * np.array([[c, -s], [s, c]]) @ mp, turn)
     rvec, _ = cv2.Rodrigues(rot)
-    tvec = turn.T @ t_level
     obj = np.column_stack([obj_xy, np.zeros(len(obj_xy))])
     err = float(np.sqrt(np.mean(np.sum((camera.project(obj, rvec, tvec) - img) ** 2, axis=1))))
     return rvec, tvec.reshape(3, 1), err
+
+
+def pose_from_level_similarity(yaw: float, scale: float, shift: np.ndarray, turn: np.ndarray):
+    """The pose of a level flat target whose points p (pad frame x, y) a level camera sees at
+    q = scale R(yaw) p + shift (normalised coordinates): (rotation, translation) in the camera
+    frame; turn: the camera -> level rotation (geometry.levelling_rotation)."""
+    height = 1.0 / scale
+    c, s = np.cos(yaw), np.sin(yaw)
+    r_level = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    t_level = np.array([*(np.asarray(shift, float) * height), height])
+    return turn.T @ r_level, turn.T @ t_level

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..camera import CameraModel
 from ..geometry import level_rays, levelling_rotation
-from .pad import PadObservation
+from .pad import PadObservation, pose_from_level_similarity
 
 WORKING_WIDTH_PX = 640  # frames are tracked at this width (full resolution buys no accuracy here)
 MAX_CORNERS = 250
@@ -50,12 +50,14 @@ QUALITY_MIN = 0.2
 @dataclass
 class _Reference:
     grey: np.ndarray  # working scale
-    corners: np.ndarray  # (N, 1, 2) float32, working scale
     down_cam: np.ndarray  # gravity in the camera frame at its capture time
     obs: PadObservation  # the last pose (detected or followed)
     detected_t: float  # capture time of the last detection
     frames: int  # frames followed since it
     quality: float  # the followed poses' at the start of the chain (no better than the detection's)
+    # (N, 1, 2) float32, working scale; found only when the next frame is to be followed (most
+    # detected frames are followed by another detection, and corners cost a few ms a frame)
+    corners: np.ndarray | None = None
 
 
 class PadFollower:
@@ -84,6 +86,12 @@ class PadFollower:
         ref = self._ref
         if ref is None or down_cam is None or stamp - ref.detected_t > self.max_s or stamp <= ref.obs.timestamp:
             return None
+        if ref.corners is None:
+            ref.corners = cv2.goodFeaturesToTrack(ref.grey, MAX_CORNERS, CORNER_QUALITY, CORNER_SPACING_PX, blockSize=7)
+            if ref.corners is None or len(ref.corners) < MIN_INLIERS:
+                self._ref = None  # too little texture to follow from
+                return None
+            ref.corners = ref.corners.astype(np.float32)
         grey = self._grey(image)
         pose = self._carry(ref, grey, down_cam)
         if pose is None:
@@ -106,13 +114,10 @@ class PadFollower:
 
     def _reference(self, grey, down_cam, obs: PadObservation, detected_t: float, frames: int,
                    quality: float) -> _Reference | None:
-        """The frame as the next one's reference, with its corners."""
+        """The frame as the next one's reference."""
         if down_cam is None:
             return None
-        corners = cv2.goodFeaturesToTrack(grey, MAX_CORNERS, CORNER_QUALITY, CORNER_SPACING_PX, blockSize=7)
-        if corners is None or len(corners) < MIN_INLIERS:
-            return None
-        return _Reference(grey, corners.astype(np.float32), np.asarray(down_cam, float), obs, detected_t, frames, quality)
+        return _Reference(grey, np.asarray(down_cam, float), obs, detected_t, frames, quality)
 
     def _level(self, working_px: np.ndarray, down_cam: np.ndarray) -> np.ndarray:
         """Working-scale pixels -> where a level camera at the same place sees them: (x, y) / z."""
@@ -147,15 +152,11 @@ class PadFollower:
         pad[:, 2] = t_level[:2] / t_level[2]
         carried = m[:, :2] @ pad
         carried[:, 2] += m[:, 2]
-        scale = float(np.sqrt(abs(np.linalg.det(carried[:, :2]))))
-        height = 1.0 / max(scale, 1e-9)
+        scale = max(float(np.sqrt(abs(np.linalg.det(carried[:, :2])))), 1e-9)
+        height = 1.0 / scale
         yaw = float(np.arctan2(carried[1, 0] - carried[0, 1], carried[0, 0] + carried[1, 1]))
-        c, s = np.cos(yaw), np.sin(yaw)
-        r_new = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-        t_new = np.array([*(carried[:, 2] * height), height])
         ratio = height / t_level[2]
         if (height < MIN_CAMERA_HEIGHT_M or not 1 / MAX_HEIGHT_RATIO_PER_FRAME < ratio < MAX_HEIGHT_RATIO_PER_FRAME
-                or np.linalg.norm(t_new[:2] - t_level[:2]) > MAX_SHIFT_PER_FRAME_M):
+                or np.linalg.norm(carried[:, 2] * height - t_level[:2]) > MAX_SHIFT_PER_FRAME_M):
             return None
-        turn = levelling_rotation(down_cam)
-        return turn.T @ r_new, turn.T @ t_new
+        return pose_from_level_similarity(yaw, scale, carried[:, 2], levelling_rotation(down_cam))
