@@ -248,14 +248,19 @@ class LandingZoneCheck:
         # camera, the older camera sees a + lambda * b, lambda growing linearly as the height drops.
         rays = (np.column_stack([a_ideal, np.ones(len(a_ideal))]) @ self._k_inv.T) @ kf.r_nc.T
         lam = (kf.ground_down_m - heights[None, :] - kf.centre[2]) / np.maximum(rays[:, 2:3], 1e-3)
-        a = (kf.centre - old.centre) @ old.r_nc
-        b = rays @ old.r_nc
-        cam = (a[None, None, :] + lam[:, :, None] * b[:, None, :]) @ self._k.T
+        # In the older camera's pixels, x = K (a + lambda b), one (n, H) plane per coordinate: the
+        # projection is linear in lambda, so K is applied to a and b once, not at every height.
+        a = ((kf.centre - old.centre) @ old.r_nc) @ self._k.T
+        b = (rays @ old.r_nc) @ self._k.T
+        cam_z = a[2] + lam * b[:, 2:3]
         with np.errstate(invalid="ignore", divide="ignore"):
-            seen = cam[..., :2] / cam[..., 2:3]
-        seen[cam[..., 2] <= 0.05] = np.nan
-        curve = seen - predicted_b[:, None, :]
-        miss = np.linalg.norm(curve - residual[:, None, :], axis=2)
+            curve_x = (a[0] + lam * b[:, 0:1]) / cam_z - predicted_b[:, 0:1]
+            curve_y = (a[1] + lam * b[:, 1:2]) / cam_z - predicted_b[:, 1:2]
+        behind = cam_z <= 0.05
+        curve_x[behind] = np.nan
+        curve_y[behind] = np.nan
+        dx, dy = curve_x - residual[:, 0:1], curve_y - residual[:, 1:2]
+        miss = np.sqrt(dx * dx + dy * dy)
         miss[~np.isfinite(miss)] = np.inf
         # A static point stands between the ground and what can stand on a landing site; a residual
         # that no such height explains is motion (along the curve too: nothing static lies below the
@@ -266,7 +271,7 @@ class LandingZoneCheck:
         off_curve = miss[idx, best]
         zero = int(np.argmin(np.abs(heights)))
         one_up = min(zero + int(round(1.0 / HEIGHT_GRID_STEP_M)), len(heights) - 1)
-        sensitivity = np.linalg.norm(curve[:, one_up] - curve[:, zero], axis=1) / max(heights[one_up], 1e-6)
+        sensitivity = np.hypot(curve_x[:, one_up] - curve_x[:, zero], curve_y[:, one_up] - curve_y[:, zero]) / max(heights[one_up], 1e-6)
         metres_per_px = depth / self.camera.fx
         moving = (off_curve > np.maximum(MIN_MOTION_PX, MOTION_SIGMAS * sigma)) & (off_curve * metres_per_px > MIN_MOTION_M)
         # Grass swaying in the wind shifts its texture by millimetres between the frames; low over
@@ -411,8 +416,15 @@ class LandingZoneCheck:
         detail = small - cv2.blur(small, (HIGHPASS_BOX_PX, HIGHPASS_BOX_PX))
         # Local contrast: the same texture in shade and in sun looks the same.
         # (a box filter's running sums can leave a square a hair below zero)
-        spread = np.sqrt(np.maximum(cv2.blur(detail * detail, (HIGHPASS_BOX_PX, HIGHPASS_BOX_PX)), 0.0)) + 2.0
-        return np.clip(128.0 + HIGHPASS_GAIN * 16.0 * detail / spread, 0, 255).astype(np.uint8)
+        spread = cv2.blur(detail * detail, (HIGHPASS_BOX_PX, HIGHPASS_BOX_PX))
+        np.maximum(spread, 0.0, out=spread)
+        np.sqrt(spread, out=spread)
+        spread += 2.0
+        # In place: a working frame's float planes are a megabyte each.
+        detail *= HIGHPASS_GAIN * 16.0
+        detail /= spread
+        detail += 128.0
+        return np.clip(detail, 0, 255, out=detail).astype(np.uint8)
 
     def _corners(self, grey: np.ndarray) -> np.ndarray:
         """Corners over the view (the ground fit needs the ground around the zone too), found at
