@@ -117,8 +117,7 @@ class VehicleConfig(Strict):
     """Yaw rate never commanded above."""
     velocity_response_s: PositiveFloat = 0.4
     """Time constant of the autopilot's horizontal velocity loop, setpoint to velocity (s): the
-    gust rejection's model of it. The flight record's `velocity_loop` event gives the value fitted
-    in flight (PX4 v1.16 SIH: 0.9-1.3 s; our fake autopilot: about 0.35 s)."""
+    gust rejection's model of it. About 1 / MPC_XY_VEL_P_ACC on PX4; 0.2-0.6 s all work."""
 
 
 # --------------------------------------------------------------------------- mission
@@ -271,11 +270,6 @@ class GustRejectionConfig(Strict):
     velocity noise."""
     max_correction_m_s: PositiveFloat = 1.0
     """The correction is never faster than this."""
-    identify_loop: bool = False
-    """Model the autopilot's velocity loop with its time constant as fitted in flight (from the
-    setpoints sent and the velocity it reports; the flight record's `velocity_loop` event, in calm
-    air after some manoeuvring) in place of vehicle velocity_response_s. Off: no gain measured yet
-    (PX4 SIH: fitted 0.9-1.3 s, landings no closer); the fitted value is recorded either way."""
 
 
 class DescentConfig(Strict):

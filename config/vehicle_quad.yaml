@@ -8,6 +8,5 @@ max_climb_speed_m_s: 2.0
 max_descent_speed_m_s: 2.0
 max_yaw_rate_deg_s: 45
 # Time constant of the autopilot's horizontal velocity loop (s), for the gust rejection: the time
-# a velocity step takes to reach 63 %; the flight record's `velocity_loop` event gives it as fitted
-# in flight.
+# a velocity step takes to reach 63 % in a flight log; about 1 / MPC_XY_VEL_P_ACC on PX4.
 velocity_response_s: 0.4

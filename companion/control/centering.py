@@ -8,7 +8,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..config import DescentConfig, VehicleConfig
-from ..estimation.velocity_loop import VelocityLoopIdentifier
 from .gust import GustObserver, limit_norm
 from .pid import Pid
 
@@ -50,19 +49,6 @@ class CenteringController:
         self.pid = Pid(p.kp, p.ki, p.kd, p.integral_limit, cfg.max_horizontal_speed_m_s)
         g = cfg.gust_rejection
         self.gust = GustObserver(vehicle.velocity_response_s, g.filter_s, g.max_correction_m_s) if g.enabled else None
-        # Learnt over the whole flight (every phase's setpoints): not reset with the PID. Always
-        # fitted (the flight record reports it, for vehicle velocity_response_s); used if asked.
-        self.velocity_loop = VelocityLoopIdentifier(vehicle.velocity_response_s)
-        self.use_identified_loop = g.enabled and g.identify_loop
-
-    def observe_setpoint(self, t: float, setpoint_ne, velocity_ne, velocity_error_ne=(0.0, 0.0)) -> None:
-        """A horizontal setpoint sent (any phase), the autopilot's velocity then and its error: what
-        the velocity loop's model is identified from. Both less the error, as the observer sees
-        them: the loop holds its velocity to the setpoint, so the vehicle's true motion follows
-        the setpoint less the error (and a setpoint that carries the error would otherwise move
-        with the velocity at once, and look like a fast loop)."""
-        e = limit_norm(np.asarray(velocity_error_ne, float)[:2], MAX_VELOCITY_ERROR_CORRECTION_M_S)
-        self.velocity_loop.add(t, np.asarray(setpoint_ne, float)[:2] - e, np.asarray(velocity_ne, float)[:2] - e)
 
     def reset(self) -> None:
         self.pid.reset()
@@ -92,18 +78,12 @@ class CenteringController:
         would move at the setpoint less the error).
         vehicle_velocity_ne: the autopilot's velocity estimate."""
         offset = limit_norm(np.asarray(velocity_error_ne, float)[:2], MAX_VELOCITY_ERROR_CORRECTION_M_S)
-        wanted = np.asarray(pad_velocity_ne, float) + self.horizontal(t, error_ne, height_m)
+        # The offset goes in before the gust observer: it models the loop on the setpoint sent.
+        wanted = np.asarray(pad_velocity_ne, float) + self.horizontal(t, error_ne, height_m) + offset
         limit = self.vehicle.max_horizontal_speed_m_s
-        if self.gust is None:
-            return limit_norm(wanted + offset, limit)
-        if self.use_identified_loop:
-            self.gust.response_s = self.velocity_loop.time_constant_s
-        # The observer works on the vehicle's true motion: the velocity the autopilot reports less
-        # its error, against the model of the loop on the setpoint less the offset. On the
-        # autopilot's velocity alone, each change of that error (PX4 SIH: 0.2 m/s within a second
-        # or two, the vehicle standing still) would look like a push, and be commanded against.
-        v = np.asarray(vehicle_velocity_ne, float)[:2] - offset
-        return limit_norm(self.gust.correct(t, wanted, v, limit) + offset, limit)
+        if self.gust is not None:
+            return self.gust.correct(t, wanted, vehicle_velocity_ne, limit)
+        return limit_norm(wanted, limit)
 
     def inside_cone(self, error_ne: np.ndarray, height_m: float) -> bool:
         return float(np.linalg.norm(error_ne)) <= self.cone_radius(height_m)

@@ -8,11 +8,9 @@ setpoints sent, takes the measured velocity minus the model's as the push, low-p
 the controller commands against it: a disturbance observer on the autopilot's velocity loop.
 The model takes the loop's lag out, so a setpoint change is not taken for a push.
 
-The autopilot's loop holds its own velocity estimate to the setpoint. What that estimate gets
-wrong (PX4 SIH: 0.1-0.3 m/s, changing within a second or two) the controller measures from the
-slope of the autopilot's position (Telemetry.velocity_error_ned) and adds to the setpoint; the
-observer is given the velocity less that error, against its model on the setpoint less it, so
-that a change of the error is not taken for a push.
+The measured velocity is the autopilot's own estimate, which its loop holds to the setpoint:
+what that estimate gets wrong (PX4 SIH: 0.1-0.3 m/s for seconds) the observer cannot see; the
+controller adds it apart (Telemetry.velocity_error_ned, from the slope of the position).
 """
 
 from __future__ import annotations

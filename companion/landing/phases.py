@@ -267,13 +267,6 @@ class LandingStateMachine:
         sp = VelocitySetpoint(float(h[0]), float(h[1]), vd, float(yaw_deg))
         self.last_setpoint = sp
         await self.link.send(sp)
-        loop = self.centering.velocity_loop
-        known = loop.identified
-        self.centering.observe_setpoint(self.now(), h, self.link.telemetry.velocity_ned, self.velocity_error()[:2])
-        if loop.identified and not known and self.recorder is not None:
-            self.recorder.event("velocity_loop", f"the autopilot's velocity loop follows in {loop.time_constant_s:.2f} s "
-                                f"(vehicle velocity_response_s {self.vehicle.velocity_response_s:.2f} s)",
-                                time_constant_s=round(loop.time_constant_s, 3))
         if self.recorder is not None:
             self.recorder.control(self.phase.value, self.position(), sp, self.pipeline.estimate)
 
