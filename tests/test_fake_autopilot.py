@@ -239,6 +239,31 @@ def test_a_device_that_fails_to_start_ends_the_simulation_with_its_error_and_no_
     assert not vehicle.started and not vehicle._proc.is_alive()
 
 
+def test_the_px4_loop_scenarios_velocity_loop_follows_as_slowly_as_px4s_did_on_sih():
+    """PX4 v1.16 SIH's horizontal loop, fitted on its flights against SIH's truth (2026-12-24, ten
+    landings): acceleration 1.0/s x (setpoint - its own velocity), drag 0.25/s; a first-order
+    fit of the loop in flight: 0.9-1.3 s. The fake's default loop follows in 0.3 s; the
+    px4_sitl_loop scenario must follow as PX4 did."""
+    import math
+
+    import numpy as np
+
+    from sitl.physics import Multicopter, VehicleTruth
+    from sitl.scenario import load_scenario
+
+    scenario, _ = load_scenario("px4_sitl_loop")
+    truth = VehicleTruth(pos=np.array([0.0, 0.0, -10.0]), on_ground=False)
+    vehicle = Multicopter(scenario.airframe, truth)
+    dt, reached, speeds = 0.005, None, []
+    for k in range(int(6.0 / dt)):
+        vehicle.step(dt, np.array([1.0, 0.0, 0.0]), 0.0, None, np.zeros(3), truth.vel.copy(), True)
+        speeds.append(truth.vel[0])
+        if reached is None and truth.vel[0] >= 1.0 - math.exp(-1.0):
+            reached = (k + 1) * dt
+    assert reached is not None and 0.8 <= reached <= 1.3, reached
+    assert 0.95 <= speeds[-1] <= 1.05 and max(speeds) <= 1.1  # it gets there (an integrator), without ringing
+
+
 def test_estimator_error_wanders_as_px4s_ekf_did_on_sih():
     """PX4 EKF2 against SIH's truth (sitl/px4, demo mission, 2026-12-20): the horizontal error
     changed by 1.3 cm (rms) over 0.1 s, 11 cm over 1 s, 32 cm over 5 s and 40 cm over 10 s; the
