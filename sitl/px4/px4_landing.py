@@ -54,13 +54,19 @@ class Truth(threading.Thread):
         super().__init__(daemon=True)
         self.conn = mavutil.mavlink_connection(f"udpin:0.0.0.0:{port}", source_system=255, source_component=191)
         self.samples: list[tuple[float, float, float, float, float]] = []  # (t, lat, lon, alt, vz)
+        self.attitudes: list[tuple[float, float, float, float]] = []  # (t, roll, pitch, yaw), rad
         self.stop = threading.Event()
 
     def run(self) -> None:
         while not self.stop.is_set():
             msg = self.conn.recv_match(type="HIL_STATE_QUATERNION", blocking=True, timeout=0.2)
             if msg is not None:
-                self.samples.append((time.monotonic(), msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, msg.vz * 1e-2))
+                now = time.monotonic()
+                self.samples.append((now, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, msg.vz * 1e-2))
+                w, x, y, z = msg.attitude_quaternion
+                self.attitudes.append((now, math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                                       math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+                                       math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))))
 
 
 class GroundStation:
@@ -146,6 +152,7 @@ class SetpointTap(threading.Thread):
         self.setpoint_times: list[float] = []
         # What the companion was told of PX4's local position: (arrival t, time_boot s, x, y, z, vx, vy, vz).
         self.local: list[tuple[float, ...]] = []
+        self.attitude: list[tuple[float, ...]] = []  # (arrival t, time_boot s, roll, pitch, yaw), rad
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -161,6 +168,8 @@ class SetpointTap(threading.Thread):
                         if msg.get_type() == "LOCAL_POSITION_NED":
                             self.local.append((time.monotonic(), msg.time_boot_ms * 1e-3, msg.x, msg.y, msg.z,
                                                msg.vx, msg.vy, msg.vz))
+                        elif msg.get_type() == "ATTITUDE":
+                            self.attitude.append((time.monotonic(), msg.time_boot_ms * 1e-3, msg.roll, msg.pitch, msg.yaw))
                     continue
                 self.companion_addr = addr
                 self.px4_side.sendto(data, self.px4_addr)
@@ -196,10 +205,12 @@ class NotInTime(Exception):
     pass
 
 
-def np_save_estimates(path: Path, truth, estimates, local) -> None:
-    """The series, for fitting the fake autopilot's estimator-error model: SIH's truth, PX4's
-    global estimate (ground station) and the local position and velocity the companion was sent."""
-    path.write_text(json.dumps({"truth": truth, "estimates": estimates, "local": local}))
+def np_save_estimates(path: Path, truth: Truth, estimates, tap: SetpointTap) -> None:
+    """The series, for fitting the fake autopilot's estimator-error model: SIH's truth (position
+    and attitude), PX4's global estimate (ground station) and the local position, velocity and
+    attitude the companion was sent."""
+    path.write_text(json.dumps({"truth": truth.samples, "truth_attitude": truth.attitudes, "estimates": estimates,
+                                "local": tap.local, "attitude": tap.attitude}))
 
 
 def wait(cond, timeout_s: float, what: str) -> None:
@@ -321,7 +332,7 @@ def main() -> int:
                 ned = geodetic_to_ned(first[1], first[2], ground_alt, (pad.latitude_deg, pad.longitude_deg, ground_alt))
                 result["true_error_at_ground_m"] = round(float(math.hypot(ned[0], ned[1])), 4)
         result["estimate_error"] = estimate_error(truth.samples, gcs.estimates, t_start)
-        np_save_estimates(out / "estimate_vs_truth.json", truth.samples, gcs.estimates, tap.local)
+        np_save_estimates(out / "estimate_vs_truth.json", truth, gcs.estimates, tap)
         log_text = (out / "companion.log").read_text(errors="replace")
         result["traceback"] = "Traceback" in log_text
         result["outcome"] = next((ln for ln in log_text.splitlines()[::-1] if ln.startswith("outcome:")), None)
