@@ -526,6 +526,12 @@ class EstimationConfig(Strict):
     autopilot_velocity_error_time_s: tuple[PositiveFloat, PositiveFloat] = (5.0, 6.0)
     """How long that error lasts (correlation time, horizontal and down). PX4 SIH: 0.07-0.10 m/s of
     change within 0.5 s fits 5 s horizontally; 5-7 s down."""
+    camera_tilt_from_pad: bool = True
+    """Measure the camera's tilt against the level pad (a full pad pose from the image: the ArUco
+    pad) and correct the autopilot's attitude by it for every frame. PX4 v1.16 EKF2 on SIH was
+    20-60 mrad off in roll and pitch, which moves the pad's measured position by 2-6 cm per metre
+    of height; a camera mount's misalignment does the same. Off for a pad that does not lie level
+    (a ramp, a boat's deck)."""
     height_source: Literal["auto", "pnp", "similar_triangles", "rangefinder"] = "auto"
     """Height above the pad: best available source, or one forced."""
     pad_following_below_m: NonNegFloat = 1.0

@@ -19,6 +19,7 @@ import numpy as np
 
 from .config import CameraMount, EstimationConfig
 from .estimation.box_tracker import BoxTrack
+from .estimation.camera_tilt import CameraTiltEstimator
 from .estimation.ground import GroundProjector
 from .estimation.obstacle_tracks import GroundFootprint
 from .estimation.ranging import (
@@ -90,6 +91,7 @@ class PerceptionPipeline:
         self.error: BaseException | None = None
         self._task: asyncio.Task | None = None
         self._r_bc = camera_rotation_in_body(mount.yaw_deg)
+        self.tilt = CameraTiltEstimator(self.cfg.camera_tilt_from_pad)
         self._lock = threading.Lock()  # detection thread writes, control loop reads
         self.camera = camera
         self.rangefinder = rangefinder
@@ -126,7 +128,8 @@ class PerceptionPipeline:
     def process(self, image: np.ndarray, stamp: float) -> PadObservation | None:
         """One frame through detection and estimation (runs in a worker thread)."""
         pose = self.history.pose_at(stamp)
-        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw) if pose is not None else None
+        r_nb_autopilot = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw) if pose is not None else None
+        r_nb = self.tilt.corrected(r_nb_autopilot) if pose is not None else None
         gravity = (r_nb @ self._r_bc).T @ np.array([0.0, 0.0, 1.0]) if r_nb is not None else None
         rangefinder = self._rangefinder_at(stamp)
         height = self._camera_height_hint(r_nb, rangefinder) if r_nb is not None else None
@@ -138,7 +141,7 @@ class PerceptionPipeline:
             if obs is None and pose is not None and self.follower is not None:
                 followed = self.follower.follow(image, stamp, gravity)
             if followed is not None:
-                self._add_followed(followed, pose, stamp)
+                self._add_followed(followed, pose, r_nb, stamp)
                 return None
             if pose is not None and r_nb is not None:
                 self._height_over_the_pad(stamp, pose, r_nb, rangefinder)
@@ -148,7 +151,9 @@ class PerceptionPipeline:
         self._report_look(image, stamp, obs)
         if self.follower is not None:
             self.follower.detected(image, obs, gravity)
-        m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount), obs, pose, r_nb, gravity, rangefinder)
+        self.tilt.update(obs.timestamp, obs, r_nb_autopilot, self._r_bc)
+        m = self._with_chosen_height(measurement_from_observation(obs, pose, self.mount, r_nb), obs, pose, r_nb, gravity,
+                                     rangefinder)
         with self._lock:
             self.last_observation = obs
             self.last_detection_t = obs.timestamp
@@ -160,10 +165,10 @@ class PerceptionPipeline:
             self.recorder.frame(stamp, obs.features_seen, estimate, self.last_height.source if self.last_height else None)
         return obs
 
-    def _add_followed(self, obs: PadObservation, pose, stamp: float) -> None:
+    def _add_followed(self, obs: PadObservation, pose, r_nb: np.ndarray, stamp: float) -> None:
         """A pose the follower carried on: a measurement like a detection's (its height its own,
         from the print's growth in the image), but no look at the pad for the safety checks."""
-        m = measurement_from_observation(obs, pose, self.mount)
+        m = measurement_from_observation(obs, pose, self.mount, r_nb)
         with self._lock:
             self.last_measurement = m
             self.estimator.add(m)
@@ -175,8 +180,9 @@ class PerceptionPipeline:
     def counters(self) -> dict[str, int]:
         """What perception did with the frames, for the flight summary."""
         followed = {} if self.follower is None else {"pad_followed": self.follower.followed, "following_lost": self.follower.lost}
+        tilt = {"camera_tilt_updates": self.tilt.updates, "camera_tilt_mrad": round(self.tilt.error_rad * 1000)}
         return {"frames": self.frames_processed, "pad_found": self.detections, "rejected_by_track": self.rejected_by_track,
-                **followed, **getattr(self.detector, "counters", {})}
+                **followed, **tilt, **getattr(self.detector, "counters", {})}
 
     def _report_look(self, image: np.ndarray, stamp: float, obs: PadObservation | None) -> None:
         if self.monitor is None:

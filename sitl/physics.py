@@ -78,7 +78,7 @@ class SmoothWander:
 
 class GpsErrorModel:
     """Error of the autopilot's position estimate: constant bias + slow drift + the estimator's
-    smooth wander + white noise."""
+    smooth wander + white noise; and of its velocity and tilt."""
 
     def __init__(self, cfg: Gps, rng: np.random.Generator):
         self.bias = np.array([cfg.bias_north_m, cfg.bias_east_m, cfg.bias_down_m])
@@ -90,12 +90,19 @@ class GpsErrorModel:
         self.noise = cfg.noise_m
         self.rng = rng
         self.value = self.bias.copy()
+        self.tilt = GaussMarkov(cfg.tilt_error_sigma_mrad * 1e-3, cfg.tilt_error_tau_s, 2, rng)
 
     def step(self, dt: float) -> np.ndarray:
         self.value = self.bias + self.drift.step(dt) + self.wander.step(dt) + self.rng.normal(0.0, self.noise, 3)
         self.velocity_bias.step(dt)
         self.velocity_bias_down.step(dt)
+        self.tilt.step(dt)
         return self.value
+
+    @property
+    def tilt_error(self) -> np.ndarray:
+        """The estimate's roll and pitch error (rad)."""
+        return self.tilt.value
 
     @property
     def velocity_error(self) -> np.ndarray:

@@ -75,6 +75,12 @@ class Gps(Strict):
     velocity_error_tau_s: PositiveFloat = 5.0
     velocity_error_sigma_down_m_s: NonNegFloat = 0.0
     velocity_error_tau_down_s: PositiveFloat = 6.0
+    # The estimator's roll and pitch error (first-order Gauss-Markov per axis): PX4 EKF2 on SIH
+    # reported an attitude 13-38 mrad rms off SIH's truth per axis, wandering (autocorrelation
+    # about 0.5 at 5 s): scenario px4_sitl. The camera sees the true tilt, the companion is told
+    # this one.
+    tilt_error_sigma_mrad: NonNegFloat = 0.0
+    tilt_error_tau_s: PositiveFloat = 7.0
 
 
 class Lighting(Strict):

@@ -307,3 +307,38 @@ def test_estimator_error_wanders_as_px4s_ekf_did_on_sih():
         k = int(lag / step)
         apart = (drift[k:] - drift[:-k]) - (err[k:, :2] - err[:-k, :2])
         assert 0.8 * low < np.sqrt((apart ** 2).sum(axis=1).mean()) < 1.2 * high, lag
+
+
+def test_the_px4_scenarios_attitude_is_off_the_truth_as_px4s_ekf_was_on_sih():
+    """PX4 EKF2's roll and pitch against SIH's truth (sitl/px4, two landings, 2026-12-25): 13-38
+    mrad rms per axis, autocorrelation about 0.5 at 5 s; the camera's measured pad moved by that
+    tilt times the height (docs/results.md). The px4_sitl scenario's estimator does the same."""
+    import numpy as np
+
+    from sitl.physics import GpsErrorModel
+    from sitl.scenario import load_scenario
+
+    scenario, _ = load_scenario("px4_sitl")
+    model = GpsErrorModel(scenario.gps, np.random.default_rng(4))
+    dt = 0.02
+    tilt = []
+    for _ in range(int(1800 / dt)):
+        model.step(dt)
+        tilt.append(model.tilt_error.copy())
+    tilt = np.array(tilt)
+    rms = np.sqrt((tilt ** 2).mean(axis=0))
+    assert np.all((0.013 < rms) & (rms < 0.038)), rms
+    k = int(5.0 / dt)
+    corr = [(tilt[k:, i] @ tilt[:-k, i]) / (tilt[:, i] @ tilt[:, i]) for i in range(2)]
+    assert all(0.35 < c < 0.65 for c in corr), corr
+
+
+def test_attitude_reports_the_estimators_tilt_error(autopilot):
+    ap, gcs = autopilot(gps={"tilt_error_sigma_mrad": 30.0, "tilt_error_tau_s": 60.0})
+    att = gcs.recv_match(type="ATTITUDE", blocking=True, timeout=2)
+    att = gcs.recv_match(type="ATTITUDE", blocking=True, timeout=2)
+    error = ap.gps.tilt_error
+    assert abs(error[0]) + abs(error[1]) > 0.005  # drawn, not zero
+    # Hovering: the truth is level to a fraction of a milliradian, the report is off by the error.
+    assert abs(att.roll - ap.vehicle.s.roll - error[0]) < 0.003
+    assert abs(att.pitch - ap.vehicle.s.pitch - error[1]) < 0.003

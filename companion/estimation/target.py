@@ -90,8 +90,12 @@ class TargetEstimate:
         return now - self.last_measurement_t
 
 
-def measurement_from_observation(obs: PadObservation, pose: Pose, mount: CameraMount) -> PadMeasurement:
-    r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
+def measurement_from_observation(obs: PadObservation, pose: Pose, mount: CameraMount,
+                                 r_nb: np.ndarray | None = None) -> PadMeasurement:
+    """r_nb: the body-to-NED rotation to use (the attitude corrected by the camera's measured
+    tilt); the pose's own attitude if None."""
+    if r_nb is None:
+        r_nb = rot_ned_from_body(pose.roll, pose.pitch, pose.yaw)
     r_bc = camera_rotation_in_body(mount.yaw_deg)
     rel_body = r_bc @ obs.translation_cam_m + np.asarray(mount.offset_frd_m)
     rel_ned = r_nb @ rel_body

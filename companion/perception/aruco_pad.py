@@ -71,6 +71,7 @@ class ArucoPadDetector:
             object_points=obj,
             feature_boxes_px=tuple((float(c[:, 0].min()), float(c[:, 1].min()), float(c[:, 0].max()), float(c[:, 1].max()))
                                    for c in (markers[i] for i in ids)),
+            tilt_from_image=True,
         )
 
     def _expected(self, rvec, tvec) -> tuple[int, ...]:

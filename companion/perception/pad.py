@@ -30,6 +30,9 @@ class PadObservation:
     # Image boxes (x1, y1, x2, y2) of the printed features found (ArUco markers, small patterns):
     # the print that an obstacle detector may take for an object.
     feature_boxes_px: tuple[tuple[float, float, float, float], ...] = ()
+    # The rotation's tilt was measured from the image (a full PnP), not taken from the attitude
+    # given (a level pose): only then does it tell how the camera is really tilted.
+    tilt_from_image: bool = False
 
     @property
     def range_m(self) -> float:

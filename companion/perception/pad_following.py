@@ -101,7 +101,8 @@ class PadFollower:
         frames = ref.frames + 1
         quality = max(QUALITY_MIN, ref.quality - QUALITY_LOSS_PER_FRAME * frames)
         obs = replace(ref.obs, timestamp=stamp, rotation_cam_from_pad=pose[0], translation_cam_m=pose[1],
-                      features_seen=(), reprojection_error_px=0.0, quality=quality, feature_boxes_px=())
+                      features_seen=(), reprojection_error_px=0.0, quality=quality, feature_boxes_px=(),
+                      tilt_from_image=False)
         self._ref = self._reference(grey, down_cam, obs, ref.detected_t, frames, ref.quality)
         self.followed += 1
         return obs

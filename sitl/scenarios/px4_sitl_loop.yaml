@@ -12,6 +12,9 @@ gps:
   velocity_error_tau_s: 5.0
   velocity_error_sigma_down_m_s: 0.19
   velocity_error_tau_down_s: 6.0
+  # EKF2's roll and pitch against SIH's truth: 13-38 mrad rms per axis, wandering over seconds
+  tilt_error_sigma_mrad: 25
+  tilt_error_tau_s: 7.0
 autopilot:
   clock_rate: 0.99
   heartbeat_rate_hz: 1.0
