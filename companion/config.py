@@ -254,8 +254,10 @@ class PidConfig(Strict):
     """Proportional gain, (m/s) per metre of horizontal error."""
     ki: NonNegFloat = 0.2
     """Integral gain, (m/s) per metre-second."""
-    kd: NonNegFloat = 0.05
-    """Derivative gain, (m/s) per (m/s)."""
+    kd: NonNegFloat = 0.8
+    """Derivative gain, (m/s) per (m/s): the damping of the centring against a slow velocity loop
+    (PX4 v1.16 SIH: 63 % of a step in 0.9 s, where 0.05 let the vehicle swing 10-20 cm about the
+    pad over the last metre)."""
     integral_limit: NonNegFloat = 0.6
     """m/s contribution"""
 
