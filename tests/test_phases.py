@@ -561,3 +561,33 @@ def test_the_landing_error_is_labelled_as_the_estimate_and_flagged_when_inconsis
     assert result.outcome is Phase.LANDED and "not the truth" in le["basis"] and le["error_m"] < 0.05
     assert le["trusted"] is (nis < 9)
     assert ("not to be trusted" in result.transitions[-1].reason) is (nis >= 9)
+
+
+@pytest.mark.sim  # a whole landing in real time against the kinematic double
+def test_the_landing_error_is_where_it_came_down_not_where_the_position_wandered_to_on_the_ground(demo_mission):
+    """PX4 SIH: on the ground its position wandered decimetres (and its vertical speed read up to
+    0.3 m/s) in the 2-3 s before its land detector declared the landing; the companion reported
+    "23-33 cm by its estimate" for landings 5-12 cm off. Where it came down is taken as it came
+    within 0.1 m of the pad."""
+    class Link(FakeLink):
+        ground_t = None
+
+        def _publish(self):
+            now = time.monotonic()
+            if self.pos[2] >= 0 and self.ground_t is None:
+                self.ground_t = now
+            declared = self.ground_t is not None and now - self.ground_t > 2.0
+            if self.ground_t is not None:
+                self.pos[1] = 0.1 * (now - self.ground_t)  # the estimate wanders east, 10 cm/s
+            super()._publish()
+            if self.ground_t is not None:
+                self.telemetry.velocity_ned = (0.0, 0.1, -0.3)  # and "climbs": no stall is seen
+                self.telemetry.landed_state = "ON_GROUND" if declared else "IN_AIR"
+
+    link = Link(start_ned=(0.0, 0.0, -3.0))
+    m = mission(demo_mission, approach={"altitude_m": 3.0}, descent={"min_speed_m_s": 1.0, "speed_gain_per_s": 1.0})
+    result = run(LandingStateMachine(m, link, ScriptedPipeline()))
+    assert result.outcome is Phase.LANDED
+    assert "the autopilot reports the vehicle on the ground" in result.reason
+    assert link.pos[1] > 0.15  # it did wander before the declaration
+    assert "; 0 cm from the pad centre by the companion's estimate" in result.reason, result.reason

@@ -169,6 +169,7 @@ class _Context:
     down_since: float | None = None  # touchdown: commanded down without a break, since
     below_commit_since: float | None = None  # center_descend: centred below the commit height, since
     contact_t: float | None = None  # touchdown: ground contact seen in the vehicle's own state
+    near_ground_estimate: dict | None = None  # touchdown: estimate_landing() as it first came within CONTACT_HEIGHT_M
     descended_s: float = 0.0  # touchdown: time spent descending (not paused)
     tick_t: float | None = None  # touchdown: the previous tick
     commit_height_m: float = 0.0  # touchdown: the height it committed at
@@ -438,7 +439,9 @@ class LandingStateMachine:
         return heartbeat and t.armed_t > t0 and landed
 
     async def switch_to_landed(self, reason: str) -> bool:
-        if not (self.phase is Phase.TOUCHDOWN and self.ctx.contact_t is not None and self.landing_estimate):
+        if self.phase is Phase.TOUCHDOWN and self.ctx.near_ground_estimate is not None:
+            self.landing_estimate = self.ctx.near_ground_estimate
+        elif not (self.phase is Phase.TOUCHDOWN and self.ctx.contact_t is not None and self.landing_estimate):
             self.landing_estimate = self.estimate_landing()
         self._enter(Phase.LANDED, f"{reason}; {self.where_it_came_down(self.landing_estimate)}")
         await self.link.send(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(self.link.telemetry.yaw)))
@@ -696,6 +699,10 @@ class LandingStateMachine:
             await self.switch_to_safety_hold(verdict.reason)
             return
         speed = self.m.touchdown.speed_m_s
+        if self.ctx.near_ground_estimate is None and height < CONTACT_HEIGHT_M:
+            # Where it came down, as it came down: on the ground the autopilot's position wanders
+            # (PX4 SIH: decimetres in the 2-3 s before its land detector declares the landing).
+            self.ctx.near_ground_estimate = self.estimate_landing()
         if self._ground_contact():
             if self.now() - self.ctx.contact_t > CONTACT_HANDOVER_S:
                 await self.switch_to_landed_on_contact()
@@ -766,7 +773,7 @@ class LandingStateMachine:
         """On the pad by contact, but the autopilot has not declared the landing: its LAND mode
         finishes it on the ground (and disarms), rather than the companion disarming in the air
         by mistake."""
-        self.landing_estimate = self.landing_estimate or self.estimate_landing()
+        self.landing_estimate = self.ctx.near_ground_estimate or self.landing_estimate or self.estimate_landing()
         self._enter(Phase.LANDED, f"ground contact for {CONTACT_HANDOVER_S:.0f} s, the autopilot has not declared the "
                                   f"landing: LAND finishes it; {self.where_it_came_down(self.landing_estimate)}", "warning")
         try:
