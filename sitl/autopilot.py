@@ -209,6 +209,11 @@ class FakeAutopilot:
             error[2] *= GROUND_VERTICAL_VELOCITY_ERROR_SCALE
         return self.vehicle.s.vel + error
 
+    def _tilt_est(self) -> tuple[float, float]:
+        """The estimate's roll and pitch (HIL_STATE_QUATERNION has the truth)."""
+        tilt = self.gps.tilt_error
+        return self.vehicle.s.roll + float(tilt[0]), self.vehicle.s.pitch + float(tilt[1])
+
     def _event(self, text: str) -> None:
         self.record["events"].append((self._now(), text))
 
@@ -296,8 +301,7 @@ class FakeAutopilot:
                 los = np.array([-math.tan(msg.angle_y), math.tan(msg.angle_x), 1.0])
                 los /= np.linalg.norm(los)
             # PX4 turns a body-frame target with its own attitude estimate.
-            tilt = self.gps.tilt_error
-            roll, pitch = (s.roll + tilt[0], s.pitch + tilt[1]) if msg.frame == mavlink.MAV_FRAME_BODY_FRD else (0.0, 0.0)
+            roll, pitch = self._tilt_est() if msg.frame == mavlink.MAV_FRAME_BODY_FRD else (0.0, 0.0)
             ned = rot_ned_from_body(roll, pitch, s.yaw) @ los
             if ned[2] > 0.05:
                 # ArduPilot scales the line of sight to the ground by its own height estimate.
@@ -593,8 +597,7 @@ class FakeAutopilot:
         elif name == "LOCAL_POSITION_NED":
             m.local_position_ned_send(tb, *(float(x) for x in pos), *(float(x) for x in vel))
         elif name == "ATTITUDE":
-            tilt = self.gps.tilt_error  # the estimate's attitude (HIL_STATE_QUATERNION has the truth)
-            m.attitude_send(tb, s.roll + float(tilt[0]), s.pitch + float(tilt[1]), s.yaw, 0.0, 0.0, s.yaw_rate)
+            m.attitude_send(tb, *self._tilt_est(), s.yaw, 0.0, 0.0, s.yaw_rate)
         elif name == "EXTENDED_SYS_STATE":
             if self.landed or not self.armed and s.on_ground:
                 landed = mavlink.MAV_LANDED_STATE_ON_GROUND

@@ -64,7 +64,7 @@ class CameraTiltEstimator:
 
     def corrected(self, r_nb: np.ndarray) -> np.ndarray:
         """The autopilot's body-to-NED rotation with the measured tilt error taken out."""
-        return r_nb @ self._fix if self.updates else r_nb
+        return r_nb @ self._fix
 
     def update(self, t: float, obs: PadObservation, r_nb: np.ndarray, r_bc: np.ndarray) -> bool:
         """One pad pose against the autopilot's own attitude at its capture time (r_nb, not

@@ -438,11 +438,19 @@ class LandingStateMachine:
         landed = t.landed_t > t0 or t.landed_t == -math.inf
         return heartbeat and t.armed_t > t0 and landed
 
+    def touchdown_estimate(self) -> dict:
+        """Where it came down, as it came down: the estimate as the vehicle first came within
+        CONTACT_HEIGHT_M, else at the contact seen in its own state, else now. On the ground the
+        autopilot's position wanders (PX4 SIH: decimetres before its land detector declares)."""
+        if self.phase is Phase.TOUCHDOWN:
+            if self.ctx.near_ground_estimate is not None:
+                return self.ctx.near_ground_estimate
+            if self.ctx.contact_t is not None and self.landing_estimate:
+                return self.landing_estimate
+        return self.estimate_landing()
+
     async def switch_to_landed(self, reason: str) -> bool:
-        if self.phase is Phase.TOUCHDOWN and self.ctx.near_ground_estimate is not None:
-            self.landing_estimate = self.ctx.near_ground_estimate
-        elif not (self.phase is Phase.TOUCHDOWN and self.ctx.contact_t is not None and self.landing_estimate):
-            self.landing_estimate = self.estimate_landing()
+        self.landing_estimate = self.touchdown_estimate()
         self._enter(Phase.LANDED, f"{reason}; {self.where_it_came_down(self.landing_estimate)}")
         await self.link.send(VelocitySetpoint(0.0, 0.0, 0.0, math.degrees(self.link.telemetry.yaw)))
         loss = self.link.control_loss
@@ -700,9 +708,7 @@ class LandingStateMachine:
             return
         speed = self.m.touchdown.speed_m_s
         if self.ctx.near_ground_estimate is None and height < CONTACT_HEIGHT_M:
-            # Where it came down, as it came down: on the ground the autopilot's position wanders
-            # (PX4 SIH: decimetres in the 2-3 s before its land detector declares the landing).
-            self.ctx.near_ground_estimate = self.estimate_landing()
+            self.ctx.near_ground_estimate = self.estimate_landing()  # see touchdown_estimate
         if self._ground_contact():
             if self.now() - self.ctx.contact_t > CONTACT_HANDOVER_S:
                 await self.switch_to_landed_on_contact()
@@ -762,10 +768,8 @@ class LandingStateMachine:
         c.stalled_since = c.stalled_since or now
         if now - c.stalled_since < CONTACT_STALL_S:
             return False
+        self.landing_estimate = self.touchdown_estimate()
         c.contact_t = now
-        # Where it came down, as it came down: on the ground the autopilot's velocity (and so the
-        # position the landing integrates) can still wander before it declares the landing.
-        self.landing_estimate = self.estimate_landing()
         log.info("ground contact: commanded down at %.2f m/s, vertical speed %.2f m/s", last.down_m_s, vz)
         return True
 
@@ -773,7 +777,7 @@ class LandingStateMachine:
         """On the pad by contact, but the autopilot has not declared the landing: its LAND mode
         finishes it on the ground (and disarms), rather than the companion disarming in the air
         by mistake."""
-        self.landing_estimate = self.ctx.near_ground_estimate or self.landing_estimate or self.estimate_landing()
+        self.landing_estimate = self.touchdown_estimate()
         self._enter(Phase.LANDED, f"ground contact for {CONTACT_HANDOVER_S:.0f} s, the autopilot has not declared the "
                                   f"landing: LAND finishes it; {self.where_it_came_down(self.landing_estimate)}", "warning")
         try:
