@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pymap3d
 
@@ -94,3 +95,19 @@ def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, ref) -> np.nda
 def ned_to_geodetic(ned, ref) -> tuple[float, float, float]:
     lat, lon, alt = pymap3d.ned2geodetic(float(ned[0]), float(ned[1]), float(ned[2]), *ref)
     return float(lat), float(lon), float(alt)
+
+
+def polygons_overlap(a: np.ndarray, b: np.ndarray) -> bool:
+    """Convex polygons (N, 2) share a positive area."""
+    area, _ = cv2.intersectConvexConvex(np.asarray(a, np.float32), np.asarray(b, np.float32))
+    return area > 1e-9
+
+
+def polygon_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Closest distance between two convex polygons (0 where they overlap)."""
+    if polygons_overlap(a, b):
+        return 0.0
+    a32, b32 = np.asarray(a, np.float32), np.asarray(b, np.float32)
+    d = [abs(cv2.pointPolygonTest(b32, (float(p[0]), float(p[1])), True)) for p in a32]
+    d += [abs(cv2.pointPolygonTest(a32, (float(p[0]), float(p[1])), True)) for p in b32]
+    return float(min(d))

@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.safety.overlap import pad_polygon_ne, polygons_overlap
+from companion.geometry import polygons_overlap
+from companion.safety.overlap import pad_polygon_ne
 
 PHASE_TEXT = re.compile(r"^PL ([a-z_]+): ")
 

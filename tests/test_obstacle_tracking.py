@@ -100,3 +100,21 @@ def test_a_box_cut_by_the_image_border_keeps_its_outline_but_barely_moves_the_tr
     (track,) = tr.confirmed()
     assert track.footprint()[:, 0].min() == pytest.approx(3.5)  # the near edge, as seen
     assert track.position_ne[0] > 3.9  # a cut box says little about where the centre is
+
+
+def test_a_border_cut_detection_joins_a_track_only_of_its_class_and_touching_its_outline():
+    # A car at the image border, tracked from its cut boxes; then detections cut by the border too
+    # (car_parked, flown: false alarms 0.5-1.2 m off the car became its outline, in the pad's margin).
+    tr = GroundTracker(confirm_hits=1)
+    for k in range(6):
+        tr.step(k / 15, [GroundFootprint(square((3.0, 0.0), 1.0), "car", 0.9, truncated=True)])
+
+    def car_outline_edge():
+        (track,) = [t for t in tr.confirmed() if t.label == "car"]
+        return track.footprint()[:, 0].min(), track.outline_t
+
+    tr.step(6 / 15, [GroundFootprint(square((2.0 - 0.05, 0.0), 0.05), "person", 0.5, truncated=True)])  # touching, not a car
+    tr.step(7 / 15, [GroundFootprint(square((2.0 - 1.2 - 0.05, 0.0), 0.05), "car", 0.5, truncated=True)])  # a car's, 1.2 m off
+    assert car_outline_edge() == (pytest.approx(2.0), pytest.approx(5 / 15))
+    tr.step(8 / 15, [GroundFootprint(square((2.3, 0.0), 0.3), "car", 0.9, truncated=True)])  # a part of the car
+    assert car_outline_edge() == (pytest.approx(2.0), pytest.approx(8 / 15))

@@ -3,7 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from companion.safety.overlap import boxes_overlap, pad_polygon_ne, paper_overlap, polygons_overlap
+from companion.geometry import polygons_overlap
+from companion.safety.overlap import boxes_overlap, pad_polygon_ne, paper_overlap
 
 PAD = (0.0, 0.0, 10.0, 10.0)
 

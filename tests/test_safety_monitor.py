@@ -10,11 +10,11 @@ import pytest
 from companion.camera import CameraModel
 from companion.config import SafetyConfig
 from companion.estimation.obstacle_tracks import GroundFootprint
+from companion.geometry import polygon_distance
 from companion.pads import ArucoPadGeometry
 from companion.perception.aruco_pad import ArucoPadDetector
 from companion.safety.monitor import PadLook, PadSafetyMonitor
 from companion.safety.occlusion import PadSurfaceCheck, PadSurfaceReport
-from companion.safety.overlap import polygon_distance
 from sitl.render import SceneRenderer, camera_pose
 from sitl.scenario import ObstacleWaypoint, SimObstacle
 

@@ -21,6 +21,8 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 from scipy.optimize import linear_sum_assignment
 
+from ..geometry import polygon_distance
+
 GATE_CHI2_2DOF = 13.82  # 99.9 % for a 2-dimensional measurement
 MIN_POSITION_NOISE_M = 0.15
 RELATIVE_POSITION_NOISE = 0.15  # of the footprint's half-size: box edges wander with pose
@@ -36,6 +38,11 @@ CONFIRM_HIT_RATIO = 0.6  # and in at least this share of the detector's frames s
 # A detection this many times larger or smaller than the track's last whole one is something else
 # (false alarms come in all sizes); a box cut by the image border may be any smaller size.
 MAX_SIZE_RATIO = 2.5
+# A box cut by the image border says little about what it is a part of: it joins a confirmed
+# track only if of the track's class and touching its outline, give or take this much plus how far
+# the thing could have moved since (in flight, false alarms cut by the border, 0.5-1.2 m off a
+# parked car, became the car's outline and put it in the pad's margin).
+TRUNCATED_GAP_M = 0.4
 TENTATIVE_TIMEOUT_S = 0.35
 MAX_OBSTACLE_SPEED_M_S = 4.0
 HEIGHT_MEMORY = 10  # measured heights a track keeps
@@ -231,6 +238,10 @@ class GroundTracker:
         ratio = fp.radius_m / max(tr.radius_m, 1e-3)
         if ratio > MAX_SIZE_RATIO or (ratio < 1 / MAX_SIZE_RATIO and not fp.truncated):
             return 1e9
+        if fp.truncated and tr.confirmed:
+            gap = TRUNCATED_GAP_M + MAX_OBSTACLE_SPEED_M_S * (t - tr.last_seen_t)
+            if fp.label != tr.label or polygon_distance(fp.polygon, tr.footprint()) > gap:
+                return 1e9
         return tr.mahalanobis2(fp)
 
     def confirmed(self) -> list[GroundTrack]:

@@ -27,9 +27,10 @@ import numpy as np
 
 from ..config import SafetyConfig
 from ..estimation.obstacle_tracks import GroundFootprint, GroundTrack, GroundTracker
+from ..geometry import polygon_distance, polygons_overlap
 from .checker import SafetyVerdict
 from .occlusion import PadSurfaceReport
-from .overlap import pad_polygon_ne, polygon_distance, polygons_overlap
+from .overlap import pad_polygon_ne
 
 IMAGE_HIT_MEMORY_S = 0.5
 DARK_FRAME_GREY = 20.0

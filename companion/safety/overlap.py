@@ -63,22 +63,6 @@ def pad_polygon_ne(centre_ne, heading_rad: float, size_m: float, margin_m: float
     return np.asarray(centre_ne, float) + local @ rot.T
 
 
-def polygons_overlap(a: np.ndarray, b: np.ndarray) -> bool:
-    """Convex polygons (N, 2) share a positive area."""
-    area, _ = cv2.intersectConvexConvex(np.asarray(a, np.float32), np.asarray(b, np.float32))
-    return area > 1e-9
-
-
-def polygon_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Closest distance between two convex polygons (0 where they overlap)."""
-    if polygons_overlap(a, b):
-        return 0.0
-    a32, b32 = np.asarray(a, np.float32), np.asarray(b, np.float32)
-    d = [abs(cv2.pointPolygonTest(b32, (float(p[0]), float(p[1])), True)) for p in a32]
-    d += [abs(cv2.pointPolygonTest(a32, (float(p[0]), float(p[1])), True)) for p in b32]
-    return float(min(d))
-
-
 def footprint_on_ground(box_px: Box, pixel_to_ground) -> np.ndarray:
     """An obstacle's image box projected onto the ground plane: its 4 corners in (north, east).
 
