@@ -181,8 +181,8 @@ class PerceptionPipeline:
         """What perception did with the frames, for the flight summary."""
         followed = {} if self.follower is None else {"pad_followed": self.follower.followed, "following_lost": self.follower.lost}
         tilt = {"camera_tilt_updates": self.tilt.updates, "camera_tilt_mrad": round(self.tilt.error_rad * 1000)}
-        return {"frames": self.frames_processed, "pad_found": self.detections, "rejected_by_track": self.rejected_by_track,
-                **followed, **tilt, **getattr(self.detector, "counters", {})}
+        return {"frames": self.frames_processed, "frames_repeated": getattr(self.frames, "repeated", 0), "pad_found": self.detections,
+                "rejected_by_track": self.rejected_by_track, **followed, **tilt, **getattr(self.detector, "counters", {})}
 
     def _report_look(self, image: np.ndarray, stamp: float, obs: PadObservation | None) -> None:
         if self.monitor is None:

@@ -4,7 +4,7 @@ It runs in a process of its own, like a camera is a device of its own: it reads 
 the fake autopilot publishes, renders the pad, the ground, the obstacles and the shadows (the
 vehicle's own too, from its true position) through the true camera model (intrinsics,
 distortion, mount), applies the scenario's impairments (lighting changes, blur,
-sensor noise, blackouts, latency and jitter) and hands the frames over through shared memory.
+sensor noise, scripted faults (black, white, frozen, garbage, cut-short or slow frames), latency and jitter) and hands the frames over through shared memory.
 The companion reads them through the same FrameSource interface as a real camera, and never
 sees the truth.
 """
@@ -65,16 +65,21 @@ class CameraSimulator:
         self._last_delivery = 0.0
         self._t0 = None
         self._truth_t0: float | None = None  # the world's time (sun, clouds) counts from the first frame
-        self._blackout_until: dict[int, float] = {}
+        self._fault_until: dict[int, float] = {}
+        self._last_image: np.ndarray | None = None
+        self._last_dets: list = []
+        self._slow_factor = 1.0
         self.frames_rendered = 0
 
-    def _blacked_out(self, now: float, height: float) -> bool:
-        for i, b in enumerate(self.cfg.blackouts):
-            if i not in self._blackout_until and height < b.below_height_m:
-                self._blackout_until[i] = now + b.duration_s
-            if i in self._blackout_until and now < self._blackout_until[i]:
-                return True
-        return False
+    def _fault_now(self, now: float, height: float):
+        """The scripted camera fault on now (the first listed, where several are), or None."""
+        on = None
+        for i, f in enumerate(self.cfg.faults):
+            if i not in self._fault_until and height < f.below_height_m:
+                self._fault_until[i] = now + f.duration_s
+            if on is None and i in self._fault_until and now < self._fault_until[i]:
+                on = f
+        return on
 
     def next_frame(self):
         """The next frame due for delivery (blocking): (image, capture time, ground-truth detections)."""
@@ -84,7 +89,7 @@ class CameraSimulator:
                 _deliver_at, img, stamp, dets = self._in_flight.popleft()
                 return img, stamp, dets
             if now >= self._next:
-                self._next = max(self._next + self._period, now)
+                self._next = max(self._next + self._period * self._slow_factor, now)
                 img, stamp, dets = self._render_now()
                 delay = self.cfg.latency_s + self._rng.uniform(-self.cfg.jitter_s, self.cfg.jitter_s)
                 # a camera delivers in order, however its delay varies
@@ -103,15 +108,28 @@ class CameraSimulator:
             self._truth_t0 = truth.t
         pose = camera_pose(truth.pos, truth.roll, truth.pitch, truth.yaw, self.mount.offset_frd_m, self.mount.yaw_deg)
         dets = []
-        if self._blacked_out(stamp, -truth.pos[2]):
-            img = np.full((self.renderer.camera.height, self.renderer.camera.width, 3), 3, np.uint8)
+        fault = self._fault_now(stamp, -truth.pos[2])
+        self._slow_factor = fault.slow_factor if fault is not None and fault.kind == "slow" else 1.0
+        shape = (self.renderer.camera.height, self.renderer.camera.width, 3)
+        if fault is not None and fault.kind == "freeze" and self._last_image is not None:
+            # A stuck driver hands out the same image (noise and all) under a new time stamp.
+            return self._last_image, stamp, self._last_dets
+        if fault is not None and fault.kind in ("black", "white", "garbage"):
+            img = np.full(shape, 3 if fault.kind == "black" else 250, np.uint8) if fault.kind != "garbage" \
+                else self._rng.integers(0, 256, shape, dtype=np.uint8)
         else:
             # The vehicle's shadow is drawn where the vehicle truly is.
             img = self.renderer.render(pose, truth.pad_ned, truth.obstacles, t=truth.t - self._truth_t0,
                                        vehicle=(truth.pos, truth.yaw))
             if self.ground_truth is not None:
                 dets = self.ground_truth.frame(truth.obstacles, lambda pts: self._project(pose, pts), self._distort)
-        img = self._impair(img, stamp - self._t0)
+        if fault is None or fault.kind != "garbage":
+            img = self._impair(img, stamp - self._t0)
+        if fault is not None and fault.kind == "truncated":
+            cut = int(self._rng.uniform(0.2, 0.8) * shape[0])
+            img[cut:] = 128  # what a frame cut short decodes to
+            dets = []
+        self._last_image, self._last_dets = img, dets
         self.frames_rendered += 1
         return img, stamp, dets
 

@@ -90,11 +90,15 @@ class Lighting(Strict):
     period_s: PositiveFloat = 20.0
 
 
-class CameraBlackout(Strict):
-    # The camera delivers black frames (lens covered, sun glare) once the true height of the
-    # vehicle first drops below below_height_m, for duration_s.
+class CameraFault(Strict):
+    # The camera misbehaves once the vehicle's true height first drops below below_height_m, for
+    # duration_s: black (lens covered), white (glare, overexposed), freeze (a stuck driver: the last
+    # frame again under a new time stamp), garbage (random bytes), truncated (a frame cut short: its
+    # lower part grey), slow (the frame rate divided by slow_factor).
+    kind: Literal["black", "white", "freeze", "garbage", "truncated", "slow"]
     below_height_m: PositiveFloat
     duration_s: PositiveFloat
+    slow_factor: Annotated[float, Field(ge=1, le=30)] = 5.0
 
 
 class SimCamera(Strict):
@@ -108,7 +112,7 @@ class SimCamera(Strict):
     noise_sigma: NonNegFloat = 2.0
     blur_sigma_px: NonNegFloat = 0.0
     lighting: Lighting = Lighting()
-    blackouts: tuple[CameraBlackout, ...] = ()
+    faults: tuple[CameraFault, ...] = ()
 
 
 class Sun(Strict):

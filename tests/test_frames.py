@@ -4,7 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.sensors.frames import FrameSourceError, VideoCaptureSource
+from companion.sensors.frames import FrameSource, FrameSourceError, VideoCaptureSource
 
 
 def test_video_file_frames_arrive_in_order_with_capture_times(tmp_path):
@@ -42,3 +42,28 @@ def test_missing_camera_is_a_clear_error(tmp_path):
     src = VideoCaptureSource(str(tmp_path / "none.avi"))
     with pytest.raises(FrameSourceError, match="cannot open"):
         src.start()
+
+
+def test_a_camera_repeating_its_last_frame_is_not_followed():
+    # A stuck driver: frames 3-7 are frame 2 again under new time stamps; then the camera moves on.
+    noisy = np.random.default_rng(0).integers(0, 256, (10, 120, 160, 3), dtype=np.uint8)
+    script = [noisy[0], noisy[1], noisy[2]] + [noisy[2].copy() for _ in range(5)] + [noisy[8], noisy[9]]
+
+    class Scripted(FrameSource):
+        def __init__(self):
+            super().__init__()
+            self.left = list(script)
+
+        def _capture(self):
+            if not self.left:
+                raise EOFError("end of script")
+            return self.left.pop(0), float(len(script) - len(self.left))
+
+    src = Scripted()
+    delivered = []
+    src.tap = lambda frame: delivered.append(frame.timestamp)  # every frame handed to perception
+    src.start()
+    with pytest.raises(FrameSourceError, match="end of script"):
+        src.wait_newer(10**9, timeout=5.0)  # until the script's end
+    src.stop()
+    assert delivered == [1.0, 2.0, 3.0, 9.0, 10.0] and src.repeated == 5

@@ -47,9 +47,14 @@ def test_pad_out_of_view_on_arrival_is_found_by_the_search():
     assert any(t.startswith("PL acquire: pad not in view, searching") for t in out.record.statustexts())
 
 
-def test_target_lost_mid_descent_climbs_retries_and_lands():
-    out = fly("target_lost")
-    report("target_lost", out)
+@pytest.mark.parametrize("scenario", ["target_lost", "camera_frozen"])
+def test_target_lost_mid_descent_climbs_retries_and_lands(scenario):
+    # Lost to black frames, or to a stuck camera repeating its last frame under new time stamps
+    # (the repeats are set aside: followed, they would hold the pad still in the image).
+    out = fly(scenario)
+    report(scenario, out)
+    if scenario == "camera_frozen":
+        assert out.result.perception["frames_repeated"] >= 0.8 * 3.0 * 30
     phases = [t.phase for t in out.result.transitions]
     assert Phase.RETRY_CLIMB in phases
     assert phases.index(Phase.RETRY_CLIMB) < phases.index(Phase.ACQUIRE, phases.index(Phase.RETRY_CLIMB))

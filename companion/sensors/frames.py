@@ -4,6 +4,11 @@ A real camera, a video file, an RTSP stream or GStreamer pipeline (all through O
 VideoCapture) and the simulator's renderer implement the same interface, so the landing
 code cannot tell them apart. Capture runs in its own thread and keeps only the newest frame:
 a landing controller wants the latest view, never a backlog.
+
+A frame that repeats the one before it, pixel for pixel on a sparse grid, is not delivered: a
+real sensor's noise makes every frame differ, so a repeat is a stuck driver or a frozen pipeline
+handing out old content under a new time stamp, which would make the pad seem to ride along
+with the vehicle. Perception then sees no new frame, as with a camera that stopped.
 """
 
 from __future__ import annotations
@@ -21,6 +26,9 @@ import numpy as np
 from ..errors import CompanionError
 
 log = logging.getLogger(__name__)
+
+REPEAT_GRID_PX = 16  # the repeat check compares every 16th pixel of every 16th row
+REPEATS_WARNED = 3  # consecutive repeats before the log says the camera is stuck
 
 
 @dataclass(frozen=True)
@@ -47,6 +55,9 @@ class FrameSource:
         self._stop = threading.Event()
         self._error: BaseException | None = None
         self._seq = 0
+        self.repeated = 0  # frames not delivered: the same as the one before (a stuck camera)
+        self._last_sample: bytes | None = None
+        self._repeat_run = 0
         # Called with every new frame, in the capture thread (a video recorder); must be quick.
         self.tap = None
 
@@ -77,6 +88,8 @@ class FrameSource:
                 if got is None:
                     continue
                 image, stamp = got
+                if self._repeats_last(image):
+                    continue
                 with self._cond:
                     self._seq += 1
                     self._latest = Frame(image, stamp, self._seq, time.monotonic())
@@ -88,6 +101,19 @@ class FrameSource:
             with self._cond:
                 self._error = exc
                 self._cond.notify_all()
+
+    def _repeats_last(self, image: np.ndarray) -> bool:
+        sample = np.ascontiguousarray(image[::REPEAT_GRID_PX, ::REPEAT_GRID_PX]).tobytes()
+        if sample != self._last_sample:
+            if self._repeat_run >= REPEATS_WARNED:
+                log.warning("camera '%s' moves again after %d repeated frames", self.name, self._repeat_run)
+            self._last_sample, self._repeat_run = sample, 0
+            return False
+        self.repeated += 1
+        self._repeat_run += 1
+        if self._repeat_run == REPEATS_WARNED:
+            log.warning("camera '%s' repeats the same frame (stuck): its frames are not used until it moves", self.name)
+        return True
 
     def wait_newer(self, after_seq: int, timeout: float) -> Frame | None:
         """next_frame, blocking the calling thread: for a caller outside the event loop."""
