@@ -526,7 +526,7 @@ class FakeAutopilot:
                 late = drop.after_s is None or now - self.boot >= drop.after_s
                 if low and late and self.mode == "OFFBOARD":
                     self.link_drop_started[i] = now
-                    self._event(f"link drop for {drop.duration_s:.1f} s")
+                    self._event(f"link drop for {drop.duration_s:.3f} s")
             start = self.link_drop_started.get(i)
             if start is not None and now - start < drop.duration_s:
                 return True

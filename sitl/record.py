@@ -12,6 +12,10 @@ from companion.geometry import polygons_overlap
 from companion.safety.overlap import pad_polygon_ne
 
 PHASE_TEXT = re.compile(r"^PL ([a-z_]+): ")
+# Mode changes the companion did not ask for (the fake autopilot's causes).
+FOREIGN_MODE_CAUSES = ("pilot", "failsafe")
+LINK_DROP_EVENT = re.compile(r"^link drop for ([0-9.]+) s")
+MODE_COMMANDS = {176, 21, 20, 22}  # DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF
 
 
 @dataclass
@@ -94,17 +98,31 @@ class FlightRecord:
                 end = s1
         return b - a - frozen
 
-    def max_setpoint_gap_in_offboard(self, until: float | None = None, excuse_host_stalls: bool = False) -> float:
-        return self.worst_setpoint_gap(until, excuse_host_stalls)[2]
+    def max_setpoint_gap_in_offboard(self, until: float | None = None, excuse_host_stalls: bool = False,
+                                     excuse_link_outages: bool = False) -> float:
+        return self.worst_setpoint_gap(until, excuse_host_stalls, excuse_link_outages)[2]
 
-    def worst_setpoint_gap(self, until: float | None = None, excuse_host_stalls: bool = False) -> tuple[float, float, float]:
+    def link_outages(self) -> list[tuple[float, float]]:
+        """(start, end) of each scripted link outage (nothing got through either way)."""
+        out = []
+        for t, text in self.raw["events"]:
+            m = LINK_DROP_EVENT.match(text)
+            if m:
+                out.append((float(t), float(t) + float(m.group(1))))
+        return out
+
+    def worst_setpoint_gap(self, until: float | None = None, excuse_host_stalls: bool = False,
+                           excuse_link_outages: bool = False) -> tuple[float, float, float]:
         """Longest gap between consecutive setpoints received while in OFFBOARD (seconds).
 
         With excuse_host_stalls, time during which the simulator itself was frozen (the whole
         virtual machine paused, as happens on shared CI hosts) is taken out of each gap: nothing
         on the machine could send then. A companion that merely falls behind is not excused,
-        since the simulator's own loop keeps running in its own process.
+        since the simulator's own loop keeps running in its own process. With
+        excuse_link_outages, the time of a scripted link outage is taken out too (the setpoints
+        were sent, and lost).
         """
+        outages = self.link_outages() if excuse_link_outages else []
         times = np.array([s[0] for s in self.setpoints()])
         worst = (0.0, 0.0, 0.0)
         for start, end in self.offboard_intervals():
@@ -113,6 +131,7 @@ class FlightRecord:
             edges = np.concatenate([[start], inside, [end]])
             for a, b in zip(edges[:-1], edges[1:]):
                 gap = self.running_time_between(a, b) if excuse_host_stalls else b - a
+                gap -= sum(max(0.0, min(b, o1) - max(a, o0)) for o0, o1 in outages)
                 if gap > worst[2]:
                     worst = (float(a), float(b), float(gap))
         return worst
@@ -162,6 +181,30 @@ class FlightRecord:
         tr = self.trajectory()
         later = tr[(tr[:, 0] >= t) & (tr[:, 6] < max_down_m_s)]
         return float(later[0, 0]) if len(later) else None
+
+    def latest_moving_setpoint_after_foreign_mode_change(self) -> float | None:
+        """How long after a mode change by the pilot or the autopilot's failsafe the companion still
+        sent a setpoint with motion (running time, host freezes subtracted), until it next changed
+        the mode itself; None where no foreign change came. MAVSDK re-sends the last setpoint by
+        itself for a moment, so a small figure is expected; the limit is the campaign's."""
+        changes = self.mode_changes()
+        worst = None
+        for k, (t_f, _mode, cause) in enumerate(changes):
+            if cause not in FOREIGN_MODE_CAUSES:
+                continue
+            until = next((t for t, _m, c in changes[k + 1:] if c == "command"), math.inf)
+            moving = [s[0] for s in self.setpoints() if t_f < s[0] < until and abs(s[3]) + abs(s[4]) + abs(s[5]) > 1e-6]
+            late = self.running_time_between(t_f, moving[-1]) if moving else 0.0
+            worst = late if worst is None else max(worst, late)
+        return worst
+
+    def mode_commands_after_pilot(self) -> list[tuple]:
+        """Mode commands from the companion after the pilot's first mode change (the pilot wins)."""
+        t_pilot = self.time_of_mode_change_by("pilot")
+        return [] if t_pilot is None else [c for c in self.commands() if c[0] > t_pilot and c[1] in MODE_COMMANDS]
+
+    def time_of_mode_change_by(self, cause: str) -> float | None:
+        return next((t for t, _m, c in self.mode_changes() if c == cause), None)
 
     def time_of_mode(self, mode: str, cause: str | None = None) -> float | None:
         for t, m, c in self.mode_changes():

@@ -14,6 +14,7 @@ PACKAGE = REPO / "companion"
 SIMULATOR_USERS = {
     "companion.cli.flight:sim": "flies the landing against the fake autopilot",
     "companion.cli.flight:safety_study": "flies seeded random safety scenarios",
+    "companion.cli.flight:campaign": "flies a randomized campaign of simulated landings",
     "companion.cli.flight:rendered_frame_source": "run --camera render:mavlink: the simulator's camera renders",
     "companion.cli.observer:observe_in_simulation": "observe --sim: the node over a simulated scenario",
     "companion.cli.observer:ranging": "ranging against views rendered by the simulator",

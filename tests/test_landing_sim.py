@@ -6,12 +6,12 @@ import numpy as np
 import pytest
 
 from companion.landing.phases import Phase
+from sitl.record import MODE_COMMANDS
 
 from .conftest import fly
 
 pytestmark = pytest.mark.sim  # whole landings flown in real time against the fake autopilot
 
-MODE_COMMANDS = {176, 21, 20, 22}  # DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF
 
 
 def assert_no_setpoint_gap(out, limit_s=0.100):
@@ -79,9 +79,7 @@ def test_pilot_takeover_stops_commanding_at_once():
     assert not [c for c in rec.commands() if c[0] > t_pilot and c[1] in MODE_COMMANDS]
     # No setpoint with motion later than 0.2 s after the change (MAVSDK re-sends the last one by
     # itself); time during which the host froze the whole simulation does not count.
-    late_moving = [s for s in rec.setpoints() if s[0] > t_pilot and rec.running_time_between(t_pilot, s[0]) > 0.2
-                   and (abs(s[3]) + abs(s[4]) + abs(s[5])) > 1e-6]
-    assert not late_moving, late_moving[:3]
+    assert rec.latest_moving_setpoint_after_foreign_mode_change() <= 0.2
     # And the stream stops altogether soon after.
     assert not [s for s in rec.setpoints() if s[0] > t_pilot + 1.0]
     assert rec.mode_changes()[-1][1] == "POSCTL"

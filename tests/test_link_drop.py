@@ -7,6 +7,7 @@ import asyncio
 import pytest
 
 from companion.landing.phases import Phase
+from sitl.record import MODE_COMMANDS
 from sitl.run import simulate
 from sitl.scenario import load_scenario
 
@@ -14,7 +15,6 @@ from .conftest import fly, load_mission_for
 
 pytestmark = pytest.mark.sim  # link outages flown in real time against the fake autopilot
 
-MODE_COMMANDS = {176, 21, 20, 22}  # DO_SET_MODE, NAV_LAND, NAV_RETURN_TO_LAUNCH, NAV_TAKEOFF
 
 
 def report(name, out):

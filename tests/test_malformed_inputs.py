@@ -57,6 +57,11 @@ def scenario(tmp: Path, text: str) -> Path:
     return write(tmp, "sc.yaml", f"name: corpus-scenario\n{text}")
 
 
+def campaign_spec(tmp: Path, condition: str, faults: str = "[]") -> Path:
+    return write(tmp, "c.yaml", f"name: c\nlandings: 2\nmissions: [{{mission: {REPO / 'missions' / 'demo.yaml'}}}]\n"
+                                f"conditions: {{{condition}}}\nfaults: {faults}\n")
+
+
 def bad_log(tmp: Path) -> Path:
     folder = tmp / "record"
     folder.mkdir()
@@ -184,6 +189,17 @@ CASES = {
     "bench --frames 0": (lambda t: ["bench", "--frames", "0"], ["--frames", "0"]),
     "bench negative --threads": (lambda t: ["bench", "--threads", "-2"], ["--threads", "-2"]),
     "safety-study negative --runs": (lambda t: ["safety-study", "--runs", "-1"], ["--runs", "-1"]),
+    "campaign: a condition that names no field": (lambda t: ["campaign", "--spec", campaign_spec(t, "wind.sped_m_s: {value: 3}")],
+                                                  ["c.yaml", "conditions.wind.sped_m_s", "no field"]),
+    "campaign: a draw outside its field's range": (lambda t: ["campaign", "--spec", campaign_spec(t, "wind.speed_m_s: {uniform: [-3, -1]}")],
+                                                   ["c.yaml", "wind.speed_m_s"]),
+    "campaign: two distributions at once": (lambda t: ["campaign", "--spec", campaign_spec(t, "wind.speed_m_s: {value: 3, uniform: [1, 2]}")],
+                                            ["c.yaml", "conditions.wind.speed_m_s", "exactly one"]),
+    "campaign: a fault's unknown parameter": (lambda t: ["campaign", "--spec", campaign_spec(t, "", faults="[{kind: link_drop, probability: 1, params: {length_s: {value: 2}}}]")],
+                                              ["c.yaml", "faults.0", "length_s"]),
+    "campaign: a mission that is not there": (lambda t: ["campaign", "--spec", write(t, "c.yaml", "name: c\nlandings: 2\nmissions: [{mission: none.yaml}]\n")],
+                                              ["c.yaml", "missions.0.mission", "none.yaml"]),
+    "campaign --workers 0": (lambda t: ["campaign", "--spec", campaign_spec(t, ""), "--workers", "0"], ["--workers", "0"]),
     "eval --threads 0": (lambda t: ["eval", "--threads", "0"], ["--threads", "0"]),
     "eval broken annotations": (lambda t: ["eval", "--test-dir", bad_test_set(t), "--model", PATTERN_MODEL],
                                 ["annotations.json", "annotations.0.bbox"]),

@@ -3,13 +3,14 @@
     companion run --mission M --connect URL [--camera SPEC]   land a real vehicle (now or on its trigger)
     companion sim --mission M [--scenario S] [--json]         the same landing, simulated
     companion safety-study [--runs N]                         seeded random safety scenarios, one table
+    companion campaign --spec FILE [--workers N]              a randomized campaign of landings with faults (Ray)
     companion replay VIDEO --mission M                        the perception on a recorded flight
     companion bench | ranging | report DIR | reference        figures, and the configuration reference
     companion calibrate | make-board | make-pad               camera calibration, printable sheets
     companion make-dataset | train | eval | quantize          the detectors (pattern pad, drones): data, training, metrics, INT8
     companion observe --config C [--sim S]                    ground observer node: drones -> ADSB_VEHICLE
 
-The verbs live by concern: `flight` (run, sim, replay, report, bench, safety-study), `observer`
+The verbs live by concern: `flight` (run, sim, replay, report, bench, safety-study, campaign), `observer`
 (observe, ranging), `tools` (calibrate, make-board, make-pad, reference) and `training`
 (make-dataset, train, eval, quantize); `common` holds what they share.
 """
@@ -30,7 +31,7 @@ log = logging.getLogger("companion")
 # The optional packages (pyproject.toml's extras) and the extra that brings each: the drone's
 # base install runs `companion run` without them.
 EXTRA_OF_MODULE = {"skimage": "sim", "matplotlib": "print", "PIL": "print", "pycocotools": "eval",
-                   "torch": "train", "onnx": "train"}
+                   "torch": "train", "onnx": "train", "ray": "campaign"}
 
 
 class OneLineErrors(click.Group):

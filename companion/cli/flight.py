@@ -1,4 +1,4 @@
-"""The landing verbs: fly it (`run`), simulate it (`sim`, `safety-study`), look at a recorded
+"""The landing verbs: fly it (`run`), simulate it (`sim`, `safety-study`, `campaign`), look at a recorded
 flight (`replay`, `report`) and time the pipeline (`bench`)."""
 
 from __future__ import annotations
@@ -299,4 +299,62 @@ def replay(source, mission_path, out_dir, no_obstacles):
 
 
 # the verbs this module adds to `companion` (companion/cli/__init__.py)
-COMMANDS = (run, sim, replay, report, bench, safety_study)
+
+
+@click.command()
+@click.option("--spec", "spec_path", required=True, type=click.Path(dir_okay=False), help="campaign spec YAML")
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False),
+              help="the campaign folder (default: runs/campaign-NAME-SEED)")
+@click.option("--workers", default=1, show_default=True, type=click.IntRange(1, 256),
+              help="landings flown at once (Ray actors, each on its own share of the cores)")
+@click.option("--serial", is_flag=True, help="fly in this process, one after another, without Ray")
+@click.option("--address", default=None, help="a Ray cluster's address (default: a local Ray instance)")
+@click.option("--landings", default=None, type=click.IntRange(1, 100000), help="fly only the first N of the spec's landings")
+@click.pass_context
+def campaign(ctx, spec_path, out_dir, workers, serial, address, landings):
+    """Fly a randomized campaign of simulated landings (conditions and faults drawn from a spec),
+    write its results table, summary and plots, and exit 1 if any landing was unsafe."""
+    setup_logging("error" if ctx.obj["log_level"] == "warning" else ctx.obj["log_level"])
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from sitl.campaign import format_summary, load_campaign, run_on_ray, run_serial, write_results, write_rows
+
+    if serial and (address or workers > 1):
+        raise click.UsageError("--serial flies one landing at a time, in this process: leave out --workers and --address")
+    loaded = load_campaign(spec_path)
+    spec = loaded.spec
+    folder = Path(out_dir or f"runs/campaign-{spec.name}-{spec.seed}")
+    writable_output(str(folder), "--out", is_folder=True)
+    if not serial:
+        import ray  # noqa: F401  (the extra's absence is said before anything flies)
+    folder.mkdir(parents=True, exist_ok=True)
+    indices = list(range(landings or spec.landings))
+    rows: list[dict] = []
+    bar = tqdm(total=len(indices), desc=f"campaign {spec.name}", unit="landing", file=sys.stderr)
+
+    def on_row(row: dict) -> None:
+        rows.append(row)
+        write_rows(rows, folder)  # what has flown is kept if the campaign is stopped
+        bar.update(1)
+        bad = sum(bool(r["unsafe"]) for r in rows)
+        bar.set_postfix_str(f"{row['mission']}: {row['outcome']}; unsafe {bad}")
+
+    try:
+        if serial:
+            run_serial(loaded, indices, on_row)
+        else:
+            run_on_ray(loaded, indices, on_row, workers, address)
+    except KeyboardInterrupt:
+        click.echo(f"stopped after {len(rows)} of {len(indices)} landings", err=True)
+    finally:
+        bar.close()
+    if not rows:
+        raise click.ClickException("no landing flew")
+    summary = write_results(loaded, rows, folder)
+    click.echo(format_summary(spec, summary))
+    click.echo(f"wrote {folder}")
+    ctx.exit(1 if summary["unsafe_total"] else 0)
+
+COMMANDS = (run, sim, replay, report, bench, safety_study, campaign)
