@@ -33,6 +33,7 @@ class FakeLink:
         self.sent, self.handovers, self.texts = [], [], []
         self.offboard = False
         self.outage_until = None
+        self.outage_ended_t = -math.inf
         self.on_outage_end = None  # what happened meanwhile, as the test scripts it
         self.offboard_starts = 0
         self._t = time.monotonic()
@@ -68,6 +69,7 @@ class FakeLink:
                 return True  # sent into a dead link: nothing arrives, nothing is heard
             # The link is back: the autopilot's offboard-loss failsafe switched to HOLD meanwhile.
             self.outage_until = None
+            self.outage_ended_t = now
             self.offboard = False
             self.telemetry.flight_mode = "HOLD"
             self.control_loss = ControlLoss(now, "HOLD", "autopilot failsafe during a link outage", failsafe=True)
@@ -230,6 +232,26 @@ def test_pilot_takeover_ends_commanding(demo_mission):
     assert not link.handovers
     loss_t = link.control_loss.t
     assert not [s for t, s in link.sent if t > loss_t]
+
+
+@pytest.mark.parametrize("mode", ["LAND", "HOLD"])
+def test_an_autopilot_failsafe_with_the_link_up_ends_the_companions_control(demo_mission, mode):
+    # A low battery's LAND (or a HOLD the companion's lost setpoints caused), no outage heard:
+    # the autopilot's decision stands; the companion neither commands nor waits to resume.
+    link = FakeLink(start_ned=(0.0, 0.0, -5.0))
+    m = mission(demo_mission, approach={"altitude_m": 5.0}, link={"after_outage": "resume"})
+    machine = LandingStateMachine(m, link, ScriptedPipeline())
+
+    def on_transition(phase, reason):
+        if phase is Phase.CENTER_DESCEND:
+            link.telemetry.flight_mode = mode
+            link.control_loss = ControlLoss(time.monotonic(), mode, "autopilot failsafe", failsafe=True)
+
+    machine.on_transition = on_transition
+    result = run(machine)
+    assert result.outcome is Phase.PILOT_OVERRIDE and "failsafe" in result.reason
+    assert not link.handovers and not link.offboard_starts > 1
+    assert not [s for t, s in link.sent if t > link.control_loss.t]
 
 
 def test_internal_failure_hands_the_vehicle_to_the_fallback(demo_mission):

@@ -44,6 +44,9 @@ log = logging.getLogger("companion.landing")
 POSITION_REACHED_VERTICAL_M = 1.0
 ALIGN_SETTLE_S = 0.5
 TELEMETRY_STALE_S = 1.0
+# A failsafe reported this soon after a silence of the link is taken as the offboard-loss failsafe
+# of that outage (resume or fall back, as the mission says); later, as the autopilot's own decision.
+FAILSAFE_AFTER_OUTAGE_S = 3.0
 SEARCH_REACHED_M = 1.0
 RETRY_REACHED_M = 0.5
 TOUCHDOWN_NO_PAUSE_BELOW_M = 0.08
@@ -904,6 +907,14 @@ class LandingStateMachine:
         if loss is not None and not (loss.failsafe or self.phase is Phase.LINK_LOST):
             await self.switch_to_pilot_override()
             return True
+        if loss is not None and loss.failsafe and self.phase is not Phase.LINK_LOST:
+            if loss.t - self.link.outage_ended_t > FAILSAFE_AFTER_OUTAGE_S:
+                # A failsafe with the link up all along (a low battery, a geofence, setpoints lost
+                # one way): the autopilot's decision, and it stands.
+                await self.switch_to_pilot_override()
+                return True
+            # Just after a silence too short to count as lost: decide as after an outage.
+            await self.switch_to_link_lost()
         # Landing is final: once on the ground, no phase runs again (no retry, no climb).
         on_ground = self.touchdown_evidence()
         if on_ground is not None:

@@ -23,6 +23,8 @@ class VehicleLink(Protocol):
     """The vehicle's recent poses, for applying each frame with the pose at its capture time."""
     control_loss: object | None
     """Set once the pilot or the autopilot has taken the vehicle out of the companion's hands."""
+    outage_ended_t: float
+    """When the autopilot was last heard again after a silence (time.monotonic(); -inf: never)."""
 
     async def wait_ready(self, timeout_s: float = 10.0) -> None: ...
 
