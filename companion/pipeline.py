@@ -86,6 +86,7 @@ class PerceptionPipeline:
         self.last_observation: PadObservation | None = None
         self.last_detection_t = -math.inf  # capture time of the last detection (not a followed pose)
         self.last_measurement: PadMeasurement | None = None
+        self.measured_arrival: float | None = None  # when the frame of the newest measurement arrived
         self.frames_processed = 0
         self.detections = 0
         self.error: BaseException | None = None
@@ -277,7 +278,10 @@ class PerceptionPipeline:
                 # Without latency compensation the frame is taken to show the world as it is
                 # on arrival: the comparison case of the estimation tests.
                 stamp = frame.timestamp if self.cfg.latency_compensation else frame.arrival
+                before = self.last_measurement
                 await asyncio.to_thread(self.process, frame.image, stamp)
+                if self.last_measurement is not before:
+                    self.measured_arrival = frame.arrival  # the frame -> setpoint latency counts from here
         except asyncio.CancelledError:
             raise
         except BaseException as exc:

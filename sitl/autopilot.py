@@ -111,6 +111,8 @@ class FakeAutopilot:
         self.gps = GpsErrorModel(scenario.gps, rng)
         self.wind_now = self.wind.step(0.0)
         self.gps_err = self.gps.step(0.0)
+        self.fault_started: dict[int, float] = {}  # scripted vehicle faults, by index: when each began
+        self.position_offset = np.zeros(3)  # what a GPS glitch or an EKF reset adds to the estimate
         self.truth_out = truth_out
         self.obstacles = ObstacleWorld(scenario.obstacles, self.pad_ned0)
         self.intruders = IntruderWorld(scenario.intruders, self.pad_ned0)
@@ -197,7 +199,31 @@ class FakeAutopilot:
         return int(self.clock_s() * 1000) & 0xFFFFFFFF
 
     def _pos_est(self) -> np.ndarray:
-        return self.vehicle.s.pos + self.gps_err
+        return self.vehicle.s.pos + self.gps_err + self.position_offset
+
+    def _fault_on(self, kind: str, now: float) -> bool:
+        return any(f.kind == kind and i in self.fault_started and now - self.fault_started[i] < f.duration_s
+                   for i, f in enumerate(self.sc.vehicle_faults))
+
+    def _vehicle_faults(self, now: float) -> None:
+        """Start the scripted vehicle faults whose time has come; keep the position offset."""
+        height = -self.vehicle.s.pos[2]
+        offset = np.zeros(3)
+        for i, f in enumerate(self.sc.vehicle_faults):
+            if i not in self.fault_started and self.armed and (f.below_height_m is None or height < f.below_height_m) \
+                    and (f.after_s is None or now - self.boot >= f.after_s):
+                self.fault_started[i] = now
+                self._event(f"fault: {f.kind}")
+                if f.kind == "battery_failsafe":
+                    self._status_text(mavlink.MAV_SEVERITY_CRITICAL, f"Low battery: {f.action.lower()}")
+                    self.set_mode(f.action, "failsafe")
+            start = self.fault_started.get(i)
+            if start is None:
+                continue
+            jump = np.array([f.jump_north_m, f.jump_east_m, 0.0])
+            if f.kind == "ekf_reset" or (f.kind == "gps_glitch" and now - start < f.duration_s):
+                offset += jump
+        self.position_offset = offset
 
     def _vel_est(self) -> np.ndarray:
         # What the autopilot's velocity loop holds: with an estimator that wanders, "still" is
@@ -622,10 +648,13 @@ class FakeAutopilot:
                                80, 120, int(speed * 100), cog, 14)
         elif name == "DISTANCE_SENSOR":
             rf = self.sc.rangefinder
-            if not rf.enabled:
+            now = self._now()
+            if not rf.enabled or self._fault_on("rangefinder_dropout", now):
                 return
             tilt = math.cos(s.roll) * math.cos(s.pitch)
             dist = -s.pos[2] / max(tilt, 0.3) + self.rng.normal(0.0, rf.noise_m)
+            if self._fault_on("rangefinder_spikes", now) and self.rng.random() < 1 / 3:
+                dist = float(self.rng.uniform(0.1, rf.max_distance_m))
             if dist > rf.max_distance_m:
                 dist = rf.max_distance_m + 1.0  # out of range, as a real rangefinder reports
             m.distance_sensor_send(tb, 10, int(rf.max_distance_m * 100), int(max(dist, 0.1) * 100),
@@ -688,6 +717,7 @@ class FakeAutopilot:
             if steps == 40:
                 sim_t = now  # we fell behind (machine stalled): do not try to catch up forever
             self._pilot_actions(dropped)
+            self._vehicle_faults(now)
             self.link_dropped_now = dropped
             self.obstacles.step(now, -self.vehicle.s.pos[2], now - self.boot)
             self.intruders.step(now, -self.vehicle.s.pos[2], now - self.boot)

@@ -75,7 +75,7 @@ class Draw(Strict):
 
     @model_validator(mode="after")
     def _one(self) -> Draw:
-        given = [k for k in ("uniform", "normal", "choice", "value") if getattr(self, k) is not None]
+        given = [k for k in ("uniform", "normal", "choice", "value") if k in self.model_fields_set]
         if len(given) != 1:
             raise ValueError(f"give exactly one of uniform, normal, choice, value (found {given or 'none'})")
         if self.uniform is not None and self.uniform[0] > self.uniform[1]:
@@ -83,6 +83,7 @@ class Draw(Strict):
         return self
 
     def sample(self, rng: np.random.Generator):
+        """A value (value: that value, None included, and no draw from rng)."""
         if self.uniform is not None:
             return float(rng.uniform(*self.uniform))
         if self.normal is not None:
@@ -96,14 +97,18 @@ class Draw(Strict):
 Conditions = dict[str, Draw]
 
 CAMERA_FAULTS = ("black", "white", "freeze", "garbage", "truncated", "slow")  # the simulator's camera.faults kinds
-FAULT_KINDS = ("link_drop", "pilot_takeover", *(f"camera_{k}" for k in CAMERA_FAULTS))
+VEHICLE_FAULTS = ("gps_glitch", "ekf_reset", "rangefinder_dropout", "rangefinder_spikes", "battery_failsafe")
+FAULT_KINDS = ("link_drop", "pilot_takeover", *(f"camera_{k}" for k in CAMERA_FAULTS), *VEHICLE_FAULTS)
 
 
 class FaultSpec(Strict):
     """A fault drawn into a landing with this probability. Its parameters (distributions), by kind:
     link_drop: duration_s, below_height_m; pilot_takeover: mode (POSCTL, ALTCTL, HOLD, LAND, RTL),
-    below_height_m; camera_black, _white, _freeze, _garbage, _truncated: duration_s,
-    below_height_m; camera_slow: those and slow_factor."""
+    below_height_m, after_s; camera_black, _white, _freeze, _garbage, _truncated: duration_s,
+    below_height_m; camera_slow: those and slow_factor; gps_glitch: jump_m, jump_bearing_deg,
+    duration_s, below_height_m; ekf_reset: jump_m, jump_bearing_deg, below_height_m;
+    rangefinder_dropout, rangefinder_spikes: duration_s, below_height_m; battery_failsafe:
+    action (RTL, LAND), after_s. A height or time of None: no such condition."""
 
     kind: Literal[FAULT_KINDS]
     probability: Annotated[float, Field(ge=0, le=1)]
@@ -149,9 +154,17 @@ class CampaignSpec(Strict):
 
 FAULT_DEFAULTS: dict[str, dict[str, Draw]] = {
     "link_drop": {"duration_s": Draw(uniform=(1.0, 5.0)), "below_height_m": Draw(uniform=(0.5, 15.0))},
-    "pilot_takeover": {"mode": Draw(choice=("POSCTL", "HOLD")), "below_height_m": Draw(uniform=(0.5, 15.0))},
+    "pilot_takeover": {"mode": Draw(choice=("POSCTL", "HOLD")), "below_height_m": Draw(uniform=(0.5, 15.0)),
+                       "after_s": Draw(value=None)},
     **{f"camera_{k}": {"duration_s": Draw(uniform=(0.5, 3.0)), "below_height_m": Draw(uniform=(0.5, 15.0)),
                        **({"slow_factor": Draw(uniform=(3.0, 10.0))} if k == "slow" else {})} for k in CAMERA_FAULTS},
+    "gps_glitch": {"jump_m": Draw(uniform=(2.0, 10.0)), "jump_bearing_deg": Draw(uniform=(0.0, 360.0)),
+                   "duration_s": Draw(uniform=(0.5, 5.0)), "below_height_m": Draw(uniform=(0.5, 18.0))},
+    "ekf_reset": {"jump_m": Draw(uniform=(0.5, 5.0)), "jump_bearing_deg": Draw(uniform=(0.0, 360.0)),
+                  "below_height_m": Draw(uniform=(0.5, 18.0))},
+    "rangefinder_dropout": {"duration_s": Draw(uniform=(0.5, 5.0)), "below_height_m": Draw(uniform=(0.3, 10.0))},
+    "rangefinder_spikes": {"duration_s": Draw(uniform=(0.5, 5.0)), "below_height_m": Draw(uniform=(0.3, 10.0))},
+    "battery_failsafe": {"action": Draw(choice=("RTL", "LAND")), "after_s": Draw(uniform=(2.0, 40.0))},
 }
 
 # Conditions given in polar form: (section, distance key, bearing key) -> the scenario's (north, east).
@@ -263,7 +276,16 @@ def _apply_fault(scenario: dict, kind: str, p: dict) -> None:
         scenario["link_drops"] = [*scenario.get("link_drops", ()),
                                   {"below_height_m": p["below_height_m"], "duration_s": p["duration_s"]}]
     elif kind == "pilot_takeover":
-        scenario["pilot"] = [*scenario.get("pilot", ()), {"below_height_m": p["below_height_m"], "set_mode": p["mode"]}]
+        scenario["pilot"] = [*scenario.get("pilot", ()),
+                             {"below_height_m": p["below_height_m"], "after_s": p["after_s"], "set_mode": p["mode"]}]
+    elif kind in VEHICLE_FAULTS:
+        fault = {"kind": kind, **{k: v for k, v in p.items() if k in ("duration_s", "below_height_m", "after_s")}}
+        if "jump_m" in p:
+            b = math.radians(p["jump_bearing_deg"])
+            fault.update(jump_north_m=p["jump_m"] * math.cos(b), jump_east_m=p["jump_m"] * math.sin(b))
+        if kind == "battery_failsafe":
+            fault["action"] = p["action"]
+        scenario["vehicle_faults"] = [*scenario.get("vehicle_faults", ()), fault]
     elif kind.startswith("camera_"):
         cam = scenario["camera"]
         cam["faults"] = [*cam.get("faults", ()), {"kind": kind[len("camera_"):], **p}]
@@ -327,6 +349,8 @@ def judge(out: SimOutcome, loaded: LoadedMission, spec: CampaignSpec) -> dict:
         "holds": r.holds if r else None,
         "retries": r.retries if r else None,
         "success": success,
+        "frame_to_setpoint_median_ms": (r.perception if r else {}).get("frame_to_setpoint_median_ms"),
+        "frame_to_setpoint_p99_ms": (r.perception if r else {}).get("frame_to_setpoint_p99_ms"),
         "late_setpoint_s": None if late is None else round(late, 3),
         "max_setpoint_gap_s": round(gap, 3),
         **{f"unsafe_{k}": bool(v) for k, v in unsafe.items()},
@@ -432,8 +456,12 @@ def summarize(rows: list[dict]) -> dict:
     failures = [{k: v for k, v in r.items() if k in ("landing", "mission", "faults", "outcome", "reason", "error_m")
                  or k.startswith(("c.", "f.", "unsafe_")) and v not in (False, None)}
                 for r in rows if not r["success"] and not (r["outcome"] in DECLARED_ENDS and not r["unsafe"])]
+    med = np.array([r["frame_to_setpoint_median_ms"] for r in rows if r.get("frame_to_setpoint_median_ms") is not None], float)
+    p99 = np.array([r["frame_to_setpoint_p99_ms"] for r in rows if r.get("frame_to_setpoint_p99_ms") is not None], float)
+    latency = {"landings": int(med.size), "median_of_medians_ms": _q(med, 50), "median_of_p99s_ms": _q(p99, 50),
+               "worst_p99_ms": None if p99.size == 0 else round(float(p99.max()), 1)}
     return {"landings": len(rows), "by_pad": by_pad, "outcomes": outcomes, "faults": faults, "unsafe": unsafe,
-            "unsafe_total": sum(bool(r["unsafe"]) for r in rows), "failures": failures}
+            "unsafe_total": sum(bool(r["unsafe"]) for r in rows), "frame_to_setpoint": latency, "failures": failures}
 
 
 def _q(a: np.ndarray, q: float) -> float | None:
@@ -448,6 +476,10 @@ def format_summary(spec: CampaignSpec, s: dict) -> str:
         lines.append(f"{pad:<10}{p['landings']:>9}{p['landed']:>8}{p['success']:>9}{p['unsafe']:>8}"
                      f"{cm(p['median_error_m']):>11}{cm(p['p95_error_m']):>8}{cm(p['max_error_m']):>8}")
     lines += ["", "outcomes: " + ", ".join(f"{k} {v}" for k, v in sorted(s["outcomes"].items()))]
+    lat = s["frame_to_setpoint"]
+    if lat["landings"]:
+        lines.append(f"frame -> setpoint latency over {lat['landings']} landings: median {lat['median_of_medians_ms']} ms; "
+                     f"p99 {lat['median_of_p99s_ms']} ms (median landing), {lat['worst_p99_ms']} ms (worst)")
     lines.append("faults (drawn: how the landings ended):")
     for kind, d in sorted(s["faults"].items()):
         ends = ", ".join(f"{k} {v}" for k, v in sorted(d.items()) if k != "drawn")

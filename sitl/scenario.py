@@ -288,6 +288,22 @@ class LinkDrop(Strict):
     duration_s: PositiveFloat
 
 
+class VehicleFault(Strict):
+    # Once the vehicle's true height first drops below below_height_m (if given) and after_s have
+    # passed since the start (if given): gps_glitch (the autopilot's position jumps by jump_*_m for
+    # duration_s, then comes back), ekf_reset (its local position steps by jump_*_m and stays),
+    # rangefinder_dropout (no DISTANCE_SENSOR for duration_s), rangefinder_spikes (for duration_s,
+    # a third of the readings anywhere in its range), battery_failsafe (the autopilot switches to
+    # `action` by itself, as on a low battery).
+    kind: Literal["gps_glitch", "ekf_reset", "rangefinder_dropout", "rangefinder_spikes", "battery_failsafe"]
+    below_height_m: PositiveFloat | None = None
+    after_s: NonNegFloat | None = None
+    duration_s: PositiveFloat = 2.0
+    jump_north_m: float = 0.0
+    jump_east_m: float = 0.0
+    action: Literal["RTL", "LAND"] = "RTL"
+
+
 class Autopilot(Strict):
     # PX4 COM_OF_LOSS_T and COM_OBL_RC_ACT (simplified to hold or land).
     offboard_loss_timeout_s: PositiveFloat = 1.0
@@ -347,6 +363,7 @@ class Scenario(Strict):
     rangefinder: Rangefinder = Rangefinder()
     pilot: tuple[PilotAction, ...] = ()
     link_drops: tuple[LinkDrop, ...] = ()
+    vehicle_faults: tuple[VehicleFault, ...] = ()
     obstacles: tuple[SimObstacle, ...] = Field(default=(), max_length=8)
     detector: SimDetector = SimDetector()
     intruders: tuple[SimIntruder, ...] = Field(default=(), max_length=4)

@@ -342,3 +342,32 @@ def test_attitude_reports_the_estimators_tilt_error(autopilot):
     # Hovering: the truth is level to a fraction of a milliradian, the report is off by the error.
     assert abs(att.roll - ap.vehicle.s.roll - error[0]) < 0.003
     assert abs(att.pitch - ap.vehicle.s.pitch - error[1]) < 0.003
+
+
+def test_scripted_vehicle_faults_glitch_reset_the_rangefinder_and_a_battery_failsafe(autopilot):
+    ap, gcs = autopilot(gps={"drift_sigma_m": 0.0, "noise_m": 0.0}, vehicle_faults=[
+        {"kind": "gps_glitch", "after_s": 1.0, "duration_s": 1.0, "jump_north_m": 5.0},
+        {"kind": "ekf_reset", "after_s": 2.5, "jump_east_m": -2.0},
+        {"kind": "rangefinder_dropout", "after_s": 1.0, "duration_s": 1.0},
+        {"kind": "battery_failsafe", "after_s": 3.0, "action": "LAND"}])
+    positions, ranges, texts = [], [], []
+    while time.monotonic() - ap.boot < 3.5:
+        msg = gcs.recv_match(type=["LOCAL_POSITION_NED", "DISTANCE_SENSOR", "STATUSTEXT"], blocking=True, timeout=0.3)
+        t = time.monotonic() - ap.boot
+        if msg is None:
+            continue
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            positions.append((t, msg.x, msg.y))
+        elif msg.get_type() == "DISTANCE_SENSOR":
+            ranges.append(t)
+        else:
+            texts.append(msg.text)
+
+    # The position steps (the vehicle, holding its estimate, then drifts back some: PX4 would too).
+    steps = [(round(b[0], 1), round(b[1] - a[1]), round(b[2] - a[2])) for a, b in zip(positions, positions[1:])
+             if abs(b[1] - a[1]) + abs(b[2] - a[2]) > 1.0]
+    assert [s[1:] for s in steps] == [(5, 0), (-5, 0), (0, -2)], steps  # the glitch, its end, the reset
+    assert [abs(s[0] - t) < 0.2 for s, t in zip(steps, (1.0, 2.0, 2.5))] == [True] * 3, steps
+    assert not [t for t in ranges if 1.1 < t < 1.9] and [t for t in ranges if 2.1 < t < 2.5]
+    assert ap.mode == "LAND" and FlightRecord(ap.record).mode_changes()[-1][2] == "failsafe"
+    assert any("Low battery" in t for t in texts)

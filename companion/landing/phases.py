@@ -122,7 +122,7 @@ class LandingResult:
     height_sources: dict[str, int] = field(default_factory=dict)
     # What the safety checker saw (obstacle tracks and their closest approach), where it says.
     safety: dict = field(default_factory=dict)
-    # What perception did with the frames (PerceptionPipeline.counters).
+    # What perception did with the frames (PerceptionPipeline.counters), and the frame -> setpoint latency.
     perception: dict = field(default_factory=dict)
     # Where it came down by the companion's own estimate, what that rests on, and whether to trust it.
     landing_estimate: dict = field(default_factory=dict)
@@ -221,6 +221,9 @@ class LandingStateMachine:
         self.link_lost_from: Phase | None = None
         self.landing_estimate: dict = {}  # estimate_landing() at touchdown
         self.last_setpoint: VelocitySetpoint | None = None
+        # Frame -> setpoint latency: from a measured frame's arrival to the first setpoint sent after it (s).
+        self.frame_to_setpoint_s: list[float] = []
+        self._latency_arrival: float | None = None
 
     # ------------------------------------------------------------------ helpers
 
@@ -271,6 +274,10 @@ class LandingStateMachine:
         sp = VelocitySetpoint(float(h[0]), float(h[1]), vd, float(yaw_deg))
         self.last_setpoint = sp
         await self.link.send(sp)
+        arrival = getattr(self.pipeline, "measured_arrival", None)
+        if arrival is not None and arrival != self._latency_arrival:
+            self._latency_arrival = arrival
+            self.frame_to_setpoint_s.append(self.now() - arrival)
         if self.recorder is not None:
             self.recorder.control(self.phase.value, self.position(), sp, self.pipeline.estimate)
 
@@ -941,5 +948,13 @@ class LandingStateMachine:
         summary = getattr(self.safety, "summary", None)
         return LandingResult(self.phase, self.reason or last.reason, self.transitions, self.retries, self.holds,
                              self.started_t, self.now(), dict(getattr(self.pipeline, "height_sources", {})),
-                             summary() if summary is not None else {}, dict(getattr(self.pipeline, "counters", {})),
-                             self.landing_estimate)
+                             summary() if summary is not None else {},
+                             {**getattr(self.pipeline, "counters", {}), **self.latency_figures()}, self.landing_estimate)
+
+    def latency_figures(self) -> dict:
+        """Frame -> setpoint latency over the landing (ms): median and p99, and how many frames."""
+        lat = np.asarray(self.frame_to_setpoint_s) * 1000
+        if lat.size == 0:
+            return {}
+        return {"frame_to_setpoint_median_ms": round(float(np.median(lat)), 1),
+                "frame_to_setpoint_p99_ms": round(float(np.percentile(lat, 99)), 1), "frame_to_setpoint_n": int(lat.size)}
