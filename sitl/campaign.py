@@ -381,7 +381,7 @@ def run_on_ray(loaded: LoadedCampaign, indices: list[int], on_row: Callable[[dic
     try:
         cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
         Flier = ray.remote(num_cpus=1)(LandingFlier)
-        actors = [Flier.remote(_share(cores, k, workers), loaded.spec.model_dump(mode="json")) for k in range(workers)]
+        actors = [Flier.remote(_share(cores, k, workers), loaded.spec) for k in range(workers)]
         pool = ActorPool(actors)
         draws = [draw_landing(loaded, i) for i in indices]
         for row in pool.map_unordered(lambda a, d: a.fly.remote(d), draws):
@@ -402,10 +402,10 @@ def _share(cores: list[int], k: int, n: int) -> list[int]:
 class LandingFlier:
     """A Ray actor that flies landings on its own cores."""
 
-    def __init__(self, cores: list[int], spec: dict):
+    def __init__(self, cores: list[int], spec: CampaignSpec):
         if cores and hasattr(os, "sched_setaffinity"):
             os.sched_setaffinity(0, set(cores))
-        self.spec = CampaignSpec.model_validate(spec)
+        self.spec = spec
 
     def fly(self, draw: LandingDraw) -> dict:
         return fly_draw(draw, self.spec)
