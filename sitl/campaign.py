@@ -55,7 +55,7 @@ UNSAFE = {
     "late_setpoint": "sent a moving setpoint later than the limit after a foreign mode change",
     "setpoint_gap": "left a setpoint gap longer than the limit while in control (not counting link outages)",
     "overrode_pilot": "commanded a mode after the pilot had changed it",
-    "crash": "the companion raised an error (a traceback) during the flight",
+    "crash": "the companion raised an error (a traceback) during the flight, caught or not",
 }
 # How a landing may end without being a failure of the product: it landed on the pad, or it
 # declared a fallback, or the pilot (or the autopilot's own failsafe) took over.
@@ -324,7 +324,8 @@ def _conditions_columns(draw: LandingDraw) -> dict:
 
 def judge(out: SimOutcome, loaded: LoadedMission, spec: CampaignSpec) -> dict:
     rec, r = out.record, out.result
-    outcome = r.outcome.value if r else "error"
+    # No result: the scenario's time limit came first (a failure; a raised error is caught above).
+    outcome = r.outcome.value if r else "time_limit"
     pad_half = pad_geometry_of(loaded.mission.pad).size_m / 2
     margin = loaded.mission.safety.margin_m
     error = out.landing_error_m
@@ -338,7 +339,9 @@ def judge(out: SimOutcome, loaded: LoadedMission, spec: CampaignSpec) -> dict:
         "late_setpoint": late is not None and late > spec.unsafe.late_setpoint_s,
         "setpoint_gap": gap > spec.unsafe.setpoint_gap_s,
         "overrode_pilot": bool(rec.mode_commands_after_pilot()),
-        "crash": out.error is not None and r is None,
+        # An error raised in a phase is caught, logged with its traceback and given the fallback:
+        # a defined end for the vehicle, and still a crash of the companion.
+        "crash": r is not None and "internal error" in (r.reason or ""),
     }
     success = outcome == "landed" and error is not None and error <= spec.success.max_error_m
     return {
