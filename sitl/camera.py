@@ -114,9 +114,10 @@ class CameraSimulator:
         if fault is not None and fault.kind == "freeze" and self._last_image is not None:
             # A stuck driver hands out the same image (noise and all) under a new time stamp.
             return self._last_image, stamp, self._last_dets
-        if fault is not None and fault.kind in ("black", "white", "garbage"):
-            img = np.full(shape, 3 if fault.kind == "black" else 250, np.uint8) if fault.kind != "garbage" \
-                else self._rng.integers(0, 256, shape, dtype=np.uint8)
+        if fault is not None and fault.kind == "garbage":
+            img = self._rng.integers(0, 256, shape, dtype=np.uint8)
+        elif fault is not None and fault.kind in ("black", "white"):
+            img = np.full(shape, 3 if fault.kind == "black" else 250, np.uint8)
         else:
             # The vehicle's shadow is drawn where the vehicle truly is.
             img = self.renderer.render(pose, truth.pad_ned, truth.obstacles, t=truth.t - self._truth_t0,

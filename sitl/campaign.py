@@ -89,8 +89,7 @@ class Draw(Strict):
         if self.normal is not None:
             return float(rng.normal(*self.normal))
         if self.choice is not None:
-            v = self.choice[int(rng.integers(len(self.choice)))]
-            return v.item() if isinstance(v, np.generic) else v
+            return self.choice[int(rng.integers(len(self.choice)))]
         return self.value
 
 
@@ -326,7 +325,7 @@ def judge(out: SimOutcome, loaded: LoadedMission, spec: CampaignSpec) -> dict:
     rec, r = out.record, out.result
     # No result: the scenario's time limit came first (a failure; a raised error is caught above).
     outcome = r.outcome.value if r else "time_limit"
-    pad_half = pad_geometry_of(loaded.mission.pad).size_m / 2
+    pad_size = pad_geometry_of(loaded.mission.pad).size_m
     margin = loaded.mission.safety.margin_m
     error = out.landing_error_m
     declared = outcome in DECLARED_ENDS
@@ -334,8 +333,8 @@ def judge(out: SimOutcome, loaded: LoadedMission, spec: CampaignSpec) -> dict:
     late = rec.latest_moving_setpoint_after_foreign_mode_change()
     gap = rec.max_setpoint_gap_in_offboard(excuse_host_stalls=True, excuse_link_outages=True)
     unsafe = {
-        "off_pad_undeclared": touched and not declared and (error is None or error > pad_half),
-        "obstacle_in_margin": touched and bool(rec.obstacles_inside_margin_at_touchdown(pad_half * 2, margin)),
+        "off_pad_undeclared": touched and not declared and (error is None or error > pad_size / 2),
+        "obstacle_in_margin": touched and bool(rec.obstacles_inside_margin_at_touchdown(pad_size, margin)),
         "late_setpoint": late is not None and late > spec.unsafe.late_setpoint_s,
         "setpoint_gap": gap > spec.unsafe.setpoint_gap_s,
         "overrode_pilot": bool(rec.mode_commands_after_pilot()),
@@ -456,8 +455,9 @@ def summarize(rows: list[dict]) -> dict:
             if r["unsafe"]:
                 d["unsafe"] = d.get("unsafe", 0) + 1
     unsafe = {k: sum(bool(r.get(f"unsafe_{k}")) for r in rows) for k in UNSAFE}
+    # Each failure with its conditions, its faults and the unsafe flags it raised (a 0.0 condition is kept).
     failures = [{k: v for k, v in r.items() if k in ("landing", "mission", "faults", "outcome", "reason", "error_m")
-                 or k.startswith(("c.", "f.", "unsafe_")) and v not in (False, None)}
+                 or (k.startswith(("c.", "f.", "unsafe_")) and v is not False and v is not None)}
                 for r in rows if not r["success"] and not (r["outcome"] in DECLARED_ENDS and not r["unsafe"])]
     med = np.array([r["frame_to_setpoint_median_ms"] for r in rows if r.get("frame_to_setpoint_median_ms") is not None], float)
     p99 = np.array([r["frame_to_setpoint_p99_ms"] for r in rows if r.get("frame_to_setpoint_p99_ms") is not None], float)
